@@ -1,0 +1,260 @@
+"""DMP roll-outs against closed forms, an independent ODE integration, and finite differences."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+
+from torchdmp import DMP
+from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
+
+F64 = torch.float64
+
+
+def critically_damped(t: np.ndarray, y0: float, yd0: float, omega: float) -> np.ndarray:
+    """y(t) = (y0 + (ẏ0 + ω y0) t) e^{−ωt}: the θ = 0 solution of ÿ = −ω² y − 2ω ẏ."""
+    return (y0 + (yd0 + omega * y0) * t) * np.exp(-omega * t)
+
+
+@pytest.mark.parametrize("tau", [1.0, 2.0])
+def test_zero_theta_is_the_closed_form_critically_damped_spring(tau: float) -> None:
+    dmp = DMP(2, 5, duration=2.0, dt=0.01, tau=tau, start=[0.3, -1.0], goal=[1.0, 0.5], dtype=F64)
+    dmp.start_velocity.copy_(torch.tensor([0.7, -0.2], dtype=F64))
+    out = dmp()
+    t = out.time.numpy()
+    omega = math.sqrt(dmp.alpha * dmp.beta) / tau  # = α / (2τ) for β = α/4
+    assert omega == pytest.approx(dmp.alpha / (2 * tau))
+    for d, (x0, g, v0) in enumerate([(0.3, 1.0, 0.7), (-1.0, 0.5, -0.2)]):
+        expected = g + critically_damped(t, x0 - g, v0, omega)
+        np.testing.assert_allclose(out.positions[:, d].detach().numpy(), expected, atol=1e-12)
+        # velocity: derivative of the closed form
+        y0, yd0 = x0 - g, v0
+        vel = (yd0 - omega * (yd0 + omega * y0) * t) * np.exp(-omega * t)
+        np.testing.assert_allclose(out.velocities[:, d].detach().numpy(), vel, atol=1e-11)
+
+
+def test_random_theta_ends_near_goal() -> None:
+    """With θ ~ N(0, 20²) the last sample is within 1 % of the amplitude of g (1 m here)."""
+    torch.manual_seed(0)
+    dmp = DMP(3, 10, start=[0.0, 0.0, 0.0], goal=[1.0, -1.0, 0.5], dtype=F64)
+    theta = 20.0 * torch.randn(500, 3, 10, dtype=F64)
+    out = dmp(theta=theta)
+    err = (out.positions[:, -1] - dmp.goal).abs().amax()
+    assert err < 0.01
+    # a longer roll-out of the same primitive (τ fixed) converges much further
+    long = DMP(
+        3, 10, duration=2.0, tau=1.0, start=[0.0, 0.0, 0.0], goal=[1.0, -1.0, 0.5], dtype=F64
+    )
+    assert (long(theta=theta).positions[:, -1] - long.goal).abs().amax() < 1e-3
+
+
+def _reference_ode(dmp: DMP, theta: np.ndarray, coupling=None):
+    """Eq. 1–4 as an autonomous ODE in (x, ẋ, s), with the basis written out independently."""
+    a, b, a_s, tau = dmp.alpha, dmp.beta, dmp.alpha_phase, dmp.tau
+    n_basis = theta.shape[1]
+    c = np.exp(-a_s * np.linspace(0.0, dmp.duration, n_basis) / tau)
+    dc = np.abs(np.diff(c))
+    h = 1.0 / (0.55 * np.append(dc, dc[-1])) ** 2
+    x0 = dmp.start.numpy()
+    g = dmp.goal.detach().numpy()
+    n = dmp.n_dims
+
+    def rhs(t, z):
+        x, xd, s = z[:n], z[n : 2 * n], z[2 * n]
+        w = np.exp(-0.5 * h * (s - c) ** 2)
+        f = (theta @ (w * s / w.sum())) * (g - x0)
+        extra = coupling(x, xd) if coupling is not None else 0.0
+        xdd = (a * (b * (g - x) - tau * xd) + f + extra) / tau**2
+        return np.concatenate([xd, xdd, [-a_s * s / tau]])
+
+    z0 = np.concatenate([x0, np.zeros(n), [1.0]])
+    t_eval = dmp.time.numpy()
+    sol = solve_ivp(
+        rhs, (0.0, t_eval[-1]), z0, t_eval=t_eval, method="DOP853", rtol=1e-11, atol=1e-12
+    )
+    assert sol.success
+    return sol.y[:n].T, sol.y[n : 2 * n].T
+
+
+@pytest.mark.parametrize("tau", [1.0, 1.5])
+def test_rollout_agrees_with_solve_ivp(tau: float) -> None:
+    """Exact spring + first-order hold on the forcing: < 1e-5 m at 300 Hz, second order in Δt."""
+    rng = np.random.default_rng(1)
+    theta = rng.normal(0.0, 50.0, size=(2, 8))
+    errors = []
+    for dt in (1 / 150, 1 / 300):
+        dmp = DMP(2, 8, duration=1.5, dt=dt, tau=tau, start=[0.1, 0.4], goal=[0.9, -0.2], dtype=F64)
+        with torch.no_grad():
+            dmp.theta.copy_(torch.from_numpy(theta))
+        out = dmp()
+        x_ref, v_ref = _reference_ode(dmp, theta)
+        errors.append(np.abs(out.positions.detach().numpy() - x_ref).max())
+        np.testing.assert_allclose(out.velocities.detach().numpy(), v_ref, atol=2e-4 * dt * 300)
+    assert errors[1] < 1e-5
+    assert 3.5 < errors[0] / errors[1] < 4.5  # halving Δt divides the error by 4
+
+
+def test_coupled_rollout_agrees_with_solve_ivp() -> None:
+    """A state-dependent coupling term, held over each step, converges at first order."""
+    spring = 40.0
+    errors = []
+    for dt in (1 / 500, 1 / 1000):
+        dmp = DMP(1, 6, duration=1.0, dt=dt, start=[0.0], goal=[1.0], dtype=F64)
+        out = dmp(coupling=lambda t, x, xd: -spring * (x - 0.5))
+        x_ref, _ = _reference_ode(dmp, np.zeros((1, 6)), coupling=lambda x, xd: -spring * (x - 0.5))
+        errors.append(np.abs(out.positions.detach().numpy() - x_ref).max())
+        expected = -spring * (out.positions.detach().numpy() - 0.5)
+        np.testing.assert_allclose(out.coupling.detach().numpy(), expected, atol=1e-12)
+    assert errors[1] < 5e-4
+    assert 1.7 < errors[0] / errors[1] < 2.3
+
+
+def test_stepwise_and_closed_form_paths_agree() -> None:
+    torch.manual_seed(2)
+    dmp = DMP(3, 10, start=[0.1, 0.2, 0.3], goal=[1.0, 0.0, -0.5], dtype=F64)
+    theta = 30 * torch.randn(4, 3, 10, dtype=F64)
+    closed = dmp(theta=theta)
+    stepped = dmp(theta=theta, coupling=lambda t, x, xd: torch.zeros_like(x))
+    for field in ("positions", "velocities", "accelerations"):
+        torch.testing.assert_close(
+            getattr(closed, field), getattr(stepped, field), atol=1e-11, rtol=0
+        )
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_batched_rollout_equals_looped(dtype: torch.dtype) -> None:
+    torch.manual_seed(3)
+    dmp = DMP(3, 7, start=[0.0, 0.5, 1.0], goal=[1.0, 0.0, 0.2], dtype=dtype)
+    theta = 20 * torch.randn(6, 3, 7, dtype=dtype)
+    goal = dmp.goal.detach() + 0.1 * torch.randn(6, 3, dtype=dtype)
+    batched = dmp(theta=theta, goal=goal)
+    assert batched.positions.dtype == dtype
+    assert batched.positions.shape == (6, dmp.n_samples, 3)
+    tol = {"atol": 1e-5, "rtol": 1e-5} if dtype == torch.float32 else {"atol": 1e-12, "rtol": 0}
+    for k in range(6):
+        single = dmp(theta=theta[k], goal=goal[k])
+        torch.testing.assert_close(batched.positions[k], single.positions, **tol)
+        torch.testing.assert_close(batched.accelerations[k], single.accelerations, **tol)
+    # two batch dimensions broadcast
+    grid = dmp(theta=theta.reshape(2, 3, 3, 7), goal=goal.reshape(2, 3, 3))
+    torch.testing.assert_close(grid.positions.reshape(6, -1, 3), batched.positions, **tol)
+
+
+def test_float32_matches_float64() -> None:
+    torch.manual_seed(4)
+    theta = 30 * torch.randn(5, 2, 10, dtype=F64)
+    d64 = DMP(2, 10, start=[0.0, 0.0], goal=[0.5, 0.8], dtype=F64)
+    d32 = DMP(2, 10, start=[0.0, 0.0], goal=[0.5, 0.8], dtype=torch.float32)
+    p64 = d64(theta=theta).positions
+    p32 = d32(theta=theta.float()).positions
+    assert (p32.double() - p64).abs().max() < 1e-5
+
+
+def test_gradients_equal_finite_differences() -> None:
+    torch.manual_seed(5)
+    dmp = DMP(2, 5, duration=0.5, start=[0.0, 0.2], goal=[0.6, -0.1], dtype=F64)
+    target = torch.tensor([0.3, 0.1], dtype=F64)
+
+    def cost(theta, goal, start):
+        out = dmp(theta=theta, goal=goal, start=start)
+        return ((out.positions - target) ** 2).sum() + 0.01 * (out.accelerations**2).sum()
+
+    inputs = (
+        10 * torch.randn(2, 5, dtype=F64, requires_grad=True),
+        torch.tensor([0.6, -0.1], dtype=F64, requires_grad=True),
+        torch.tensor([0.0, 0.2], dtype=F64, requires_grad=True),
+    )
+    assert torch.autograd.gradcheck(cost, inputs, eps=1e-6, atol=1e-5, rtol=1e-4)
+
+    # and through the step-by-step (coupled) path
+    def coupled(theta):
+        out = dmp(theta=theta, coupling=lambda t, x, xd: -5.0 * xd * x)
+        return (out.positions**2).sum()
+
+    assert torch.autograd.gradcheck(coupled, (inputs[0],), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_parameters_receive_gradients() -> None:
+    dmp = DMP(2, 4, start=[0.0, 0.0], goal=[1.0, 1.0])
+    (dmp().positions ** 2).sum().backward()
+    assert dmp.theta.grad is not None and dmp.goal.grad is not None
+    assert torch.isfinite(dmp.theta.grad).all()
+
+
+def minimum_jerk(x0: torch.Tensor, g: torch.Tensor, t: torch.Tensor, duration: float):
+    u = t / duration
+    sig = 10 * u**3 - 15 * u**4 + 6 * u**5
+    dsig = (30 * u**2 - 60 * u**3 + 30 * u**4) / duration
+    return x0 + (g - x0) * sig[:, None], (g - x0) * dsig[:, None]
+
+
+def test_imitation_reproduces_minimum_jerk() -> None:
+    """15 basis functions reproduce a 0.67 m minimum-jerk line within 0.5 mm and 2 cm/s."""
+    dmp = DMP(2, 15, dtype=F64)
+    x0 = torch.tensor([0.1, 0.2], dtype=F64)
+    g = torch.tensor([0.7, -0.1], dtype=F64)
+    demo, demo_vel = minimum_jerk(x0, g, dmp.time, dmp.duration)
+    before = demo.clone()
+    dmp.imitate(demo, goal=g)
+    torch.testing.assert_close(demo, before)  # input untouched
+    torch.testing.assert_close(dmp.start, x0)
+    torch.testing.assert_close(dmp.goal.detach(), g)
+    out = dmp()
+    assert (out.positions - demo).abs().max() < 5e-4
+    assert (out.velocities - demo_vel).abs().max() < 2e-2
+    # bell-shaped speed: maximal near the middle, unlike the θ = 0 spring (maximal early)
+    speed = out.velocities.norm(dim=-1)
+    assert 0.4 < out.time[speed.argmax()] < 0.6
+
+
+def test_imitation_zero_amplitude_dimension_gets_zero_theta() -> None:
+    dmp = DMP(2, 5, dtype=F64)
+    t = dmp.time
+    demo = torch.stack([t, torch.zeros_like(t)], -1)
+    dmp.imitate(demo, goal=torch.tensor([1.0, 0.0], dtype=F64))
+    assert (dmp.theta[1] == 0).all()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "word"),
+    [
+        ({"n_dims": 0}, "n_dims"),
+        ({"n_basis": 0}, "n_basis"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": -0.1}, "dt"),
+        ({"duration": float("nan")}, "duration"),
+        ({"dt": 0.8}, "dt"),
+        ({"alpha": -1.0}, "alpha"),
+        ({"goal": [1.0, 2.0, 3.0]}, "goal"),
+        ({"amplitude": "weird"}, "amplitude"),
+    ],
+)
+def test_bad_construction_arguments(kwargs: dict, word: str) -> None:
+    args = {"n_dims": 2, "n_basis": 5, **kwargs}
+    with pytest.raises(InvalidArgumentError, match=word):
+        DMP(**args)
+
+
+def test_bad_rollout_arguments() -> None:
+    dmp = DMP(2, 5)
+    with pytest.raises(InvalidArgumentError, match="theta"):
+        dmp(theta=torch.zeros(2, 4))
+    with pytest.raises(InvalidArgumentError, match="goal"):
+        dmp(goal=torch.zeros(3))
+    with pytest.raises(InvalidArgumentError, match="dtype"):
+        dmp(theta=torch.zeros(2, 5, dtype=F64))
+    with pytest.raises(NonFiniteError, match="theta"):
+        dmp(theta=torch.full((2, 5), float("nan")))
+    with pytest.raises(InvalidArgumentError, match="coupling"):
+        dmp(coupling=lambda t, x, xd: torch.zeros(3))
+    with pytest.raises(NonFiniteError, match="coupling"):
+        dmp(coupling=lambda t, x, xd: x * float("nan"))
+    with pytest.raises(InvalidArgumentError, match="positions"):
+        dmp.imitate(torch.zeros(10, 3))
+    if torch.device("meta") != dmp.time.device:
+        with pytest.raises(InvalidArgumentError, match="device"):
+            dmp(goal=torch.zeros(2, device="meta"))

@@ -1,0 +1,54 @@
+r"""torchdmp: batched, differentiable Dynamic Movement Primitives and hierarchical PI².
+
+An implementation of Stulp & Schaal, "Hierarchical Reinforcement Learning with Movement
+Primitives" (Humanoids 2011). Equation numbers in docstrings are the paper's.
+
+Notation
+========
+
+=============  =============================================================  ==============
+symbol         meaning                                                        code
+=============  =============================================================  ==============
+x, ẋ, ẍ        position, velocity, acceleration of a transformation system   ``positions``
+x₀             start position                                                 ``DMP.start``
+g              goal (end point); g_d the subgoal of primitive d               ``DMP.goal``
+θ              shape parameters, (n_dims, n_basis)                            ``DMP.theta``
+τ              temporal scaling (default: the duration)                       ``DMP.tau``
+s              phase, τ ṡ = −α_s s (Eq. 4)                                    ``phase``
+w_j, c_j, h_j  Gaussian kernel, its centre and width (Eq. 3)                  ``activations``
+g_t            basis vector w s / Σw · (g − x₀) (Eq. 2)                       ``basis``
+α, β           spring–damper gains (α = 25, β = α/4)                          ``alpha, beta``
+K              roll-outs per update                                           ``n_rollouts``
+ε^θ, ε^g       exploration noise of θ and g                                   ``sample()``
+σ, γ           exploration standard deviation and its decay, σ_u = σ γ^u       ``sigma, decay``
+S(τ_i)         cost-to-go from time step i (Eq. 7)                            ``cost_to_go``
+M_t            projection of the noise onto the active basis (Eq. 8)
+P              probability of a roll-out (Eq. 9), eliteness h                 ``eliteness``
+R = r I        control cost matrix                                            ``control_cost``
+D              number of primitives in a sequence                             ``DMPSequence``
+=============  =============================================================  ==============
+
+Shapes put the batch first: K roll-outs of T samples of n_dims dimensions are (K, T, n_dims).
+"""
+
+from torchdmp import exceptions, pi2_updates
+from torchdmp.dmp import DMP, Coupling
+from torchdmp.pi2 import PI2, STRATEGIES, PI2Result
+from torchdmp.rollout import Rollout, SequenceRollout
+from torchdmp.sequence import DMPSequence
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DMP",
+    "PI2",
+    "STRATEGIES",
+    "Coupling",
+    "DMPSequence",
+    "PI2Result",
+    "Rollout",
+    "SequenceRollout",
+    "__version__",
+    "exceptions",
+    "pi2_updates",
+]

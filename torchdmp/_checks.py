@@ -1,0 +1,88 @@
+"""Small input checks shared by the library. Each raises an error that names the argument."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Sequence
+
+import torch
+
+from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
+
+
+def positive_float(name: str, value: float) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite number > 0."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(f"{name} must be a positive number, got {value!r}") from None
+    if not math.isfinite(out) or out <= 0.0:
+        raise InvalidArgumentError(f"{name} must be a finite number > 0, got {value!r}")
+    return out
+
+
+def nonnegative_float(name: str, value: float) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite number >= 0."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(f"{name} must be a number >= 0, got {value!r}") from None
+    if not math.isfinite(out) or out < 0.0:
+        raise InvalidArgumentError(f"{name} must be a finite number >= 0, got {value!r}")
+    return out
+
+
+def positive_int(name: str, value: int, minimum: int = 1) -> int:
+    """Return ``value`` as an int, or raise if it is not an integer >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InvalidArgumentError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    out = int(value)
+    if out < minimum:
+        raise InvalidArgumentError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return out
+
+
+def finite(name: str, tensor: torch.Tensor) -> torch.Tensor:
+    """Raise :class:`NonFiniteError` if ``tensor`` has a NaN or inf entry."""
+    if not bool(torch.isfinite(tensor).all()):
+        raise NonFiniteError(f"{name} must be finite, but it contains NaN or inf")
+    return tensor
+
+
+def as_tensor(
+    name: str,
+    value: torch.Tensor | Sequence[float] | float,
+    *,
+    like: torch.Tensor,
+    shape_suffix: tuple[int, ...] | None = None,
+) -> torch.Tensor:
+    """Convert ``value`` to a tensor on ``like``'s device and dtype.
+
+    Tensors must already be on ``like``'s device and of a floating dtype (no silent moves
+    between devices); Python numbers and sequences are converted. When ``shape_suffix`` is
+    given, the trailing dimensions must equal it (leading batch dimensions are allowed).
+    """
+    if isinstance(value, torch.Tensor):
+        if value.device != like.device:
+            raise InvalidArgumentError(
+                f"{name} is on {value.device}, expected {like.device} (the module's device)"
+            )
+        if not value.is_floating_point():
+            raise InvalidArgumentError(f"{name} must be a floating tensor, got {value.dtype}")
+        if value.dtype != like.dtype:
+            raise InvalidArgumentError(
+                f"{name} has dtype {value.dtype}, expected {like.dtype} (the module's dtype)"
+            )
+        out = value
+    else:
+        try:
+            out = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise InvalidArgumentError(f"{name} must be numeric, got {value!r}") from err
+    if shape_suffix is not None:
+        n = len(shape_suffix)
+        if out.dim() < n or tuple(out.shape[out.dim() - n :]) != tuple(shape_suffix):
+            expected = "(*batch, " + ", ".join(str(s) for s in shape_suffix) + ")"
+            raise InvalidArgumentError(f"{name} must have shape {expected}, got {tuple(out.shape)}")
+    return out

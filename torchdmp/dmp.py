@@ -1,0 +1,376 @@
+"""The Dynamic Movement Primitive as a ``torch.nn.Module`` (paper Fig. 3, Eq. 1–4, 13, 24)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import torch
+from torch import nn
+
+from torchdmp import _checks, integrator
+from torchdmp import phase as phase_mod
+from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
+from torchdmp.rollout import Rollout
+
+Coupling = Callable[[float, torch.Tensor, torch.Tensor], torch.Tensor]
+"""Coupling term c(t, x, ẋ) → (*batch, n_dims), e.g. obstacle avoidance (Eq. 24)."""
+
+Amplitude = Literal["goal-start", "none"]
+
+
+class DMP(nn.Module):
+    r"""Multi-dimensional discrete DMP with one shared phase.
+
+    Transformation system (Eq. 1, written with Ijspeert's temporal scaling τ; for τ = 1 it is
+    the paper's equation literally), canonical system (Eq. 4) and basis (Eq. 2–3)::
+
+        τ² ẍ = α (β (g − x) − τ ẋ) + g_tᵀθ + c(t, x, ẋ)
+        τ ṡ  = −α_s s,                 s(0) = 1
+        [g_t]_j = w_j(s) s / Σ_k w_k(s) · (g − x₀),   w_j = exp(−½ h_j (s − c_j)²)
+
+    Each of the ``n_dims`` dimensions has its own goal ``g`` and shape ``θ``; all share the
+    phase. ``c`` is an optional coupling term (Eq. 24). With ``amplitude="none"`` the factor
+    (g − x₀) is dropped, which avoids the known sign flip of the forcing term when goal
+    learning moves g across x₀; ``"goal-start"`` (the paper's form) is the default.
+
+    Roll-outs sample T = round(duration / dt) instants t_i = i Δt (the end instant is not a
+    sample) and are exact for the spring–damper part (see :mod:`torchdmp.integrator`).
+
+    Args:
+        n_dims: number of transformation systems (e.g. 3 for an end-effector position).
+        n_basis: number of Gaussian basis functions per dimension.
+        duration: movement duration in seconds.
+        dt: time step in seconds.
+        alpha: spring–damper gain α (default 25, the lab's value).
+        beta: β (default α/4: critically damped).
+        alpha_phase: canonical-system gain α_s (default −ln 0.01, so s(duration) = 0.01).
+        tau: temporal scaling τ (default ``duration``).
+        start: initial position x₀, (n_dims,) (default zeros); a buffer.
+        goal: initial goal g, (n_dims,) (default ``start``); a parameter.
+        amplitude: ``"goal-start"`` (Eq. 2) or ``"none"``.
+        dtype, device: of the parameters and buffers.
+
+    Example:
+        >>> dmp = DMP(n_dims=2, n_basis=10, start=[0.0, 0.0], goal=[1.0, 0.5])
+        >>> out = dmp()                      # positions (T, 2)
+        >>> noisy = dmp.theta + torch.randn(8, 2, 10)
+        >>> dmp(theta=noisy).positions.shape  # eight roll-outs in one call
+        torch.Size([8, 100, 2])
+    """
+
+    theta: nn.Parameter
+    goal: nn.Parameter
+    start: torch.Tensor
+    start_velocity: torch.Tensor
+
+    def __init__(
+        self,
+        n_dims: int,
+        n_basis: int = 10,
+        *,
+        duration: float = 1.0,
+        dt: float = 0.01,
+        alpha: float = 25.0,
+        beta: float | None = None,
+        alpha_phase: float | None = None,
+        tau: float | None = None,
+        start: torch.Tensor | list[float] | None = None,
+        goal: torch.Tensor | list[float] | None = None,
+        amplitude: Amplitude = "goal-start",
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        self.n_dims = _checks.positive_int("n_dims", n_dims)
+        self.n_basis = _checks.positive_int("n_basis", n_basis)
+        self.duration = _checks.positive_float("duration", duration)
+        self.dt = _checks.positive_float("dt", dt)
+        self.alpha = _checks.positive_float("alpha", alpha)
+        self.beta = _checks.positive_float("beta", self.alpha / 4.0 if beta is None else beta)
+        self.alpha_phase = _checks.positive_float(
+            "alpha_phase", phase_mod.default_alpha_phase() if alpha_phase is None else alpha_phase
+        )
+        self.tau = _checks.positive_float("tau", self.duration if tau is None else tau)
+        if amplitude not in ("goal-start", "none"):
+            raise InvalidArgumentError(
+                f"amplitude must be 'goal-start' or 'none', got {amplitude!r}"
+            )
+        self.amplitude: Amplitude = amplitude
+        n_samples = round(self.duration / self.dt)
+        if n_samples < 2:
+            raise InvalidArgumentError(
+                f"dt must be at most duration / 2, got dt={dt} for duration={duration}"
+            )
+        self.n_samples = n_samples
+
+        factory = {"dtype": dtype or torch.get_default_dtype(), "device": device}
+        ref = torch.empty(0, **factory)
+        start_t = (
+            torch.zeros(n_dims, **factory)
+            if start is None
+            else _checks.as_tensor("start", start, like=ref, shape_suffix=(n_dims,)).clone()
+        )
+        goal_t = (
+            start_t.clone()
+            if goal is None
+            else _checks.as_tensor("goal", goal, like=ref, shape_suffix=(n_dims,)).clone()
+        )
+        if start_t.dim() != 1 or goal_t.dim() != 1:
+            raise InvalidArgumentError(
+                f"start and goal must have shape ({n_dims},) at construction; "
+                "pass batched values to forward()"
+            )
+        _checks.finite("start", start_t)
+        _checks.finite("goal", goal_t)
+        self.theta = nn.Parameter(torch.zeros(n_dims, n_basis, **factory))
+        self.goal = nn.Parameter(goal_t)
+        self.register_buffer("start", start_t)
+        self.register_buffer("start_velocity", torch.zeros(n_dims, **factory))
+
+        # Everything below depends only on the constants: computed once in float64 and kept
+        # as non-persistent buffers so that .to(device, dtype) moves them with the module.
+        steps = integrator.step_matrices(self.alpha, self.beta, self.tau, self.dt)
+        kernels = integrator.response_kernels(steps, n_samples)
+        time = torch.arange(n_samples, dtype=torch.float64) * self.dt
+        s = phase_mod.phase(time, self.alpha_phase, self.tau)
+        centres, widths = phase_mod.centres_and_widths(
+            n_basis, self.alpha_phase, self.duration, self.tau
+        )
+        act = phase_mod.kernels(s, centres, widths)
+        self._steps = steps
+        for name, value in {
+            "time": time,
+            "phase": s,
+            "centres": centres,
+            "widths": widths,
+            "activations": act,
+            "basis": phase_mod.normalised_basis(s, act),
+            "_free": kernels.free,
+            "_forced": kernels.forced,
+        }.items():
+            self.register_buffer(name, value.to(**factory), persistent=False)
+
+    def extra_repr(self) -> str:
+        return (
+            f"n_dims={self.n_dims}, n_basis={self.n_basis}, duration={self.duration}, "
+            f"dt={self.dt}, alpha={self.alpha}, beta={self.beta}, "
+            f"alpha_phase={self.alpha_phase:.4g}, tau={self.tau}, amplitude={self.amplitude!r}"
+        )
+
+    # ------------------------------------------------------------------ roll-out
+    def forward(
+        self,
+        theta: torch.Tensor | None = None,
+        goal: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+        start_velocity: torch.Tensor | None = None,
+        coupling: Coupling | None = None,
+    ) -> Rollout:
+        """Roll out the DMP.
+
+        Each argument defaults to the module's own parameter or buffer and may carry leading
+        batch dimensions, which broadcast against each other: ``theta`` (*batch, n_dims,
+        n_basis), ``goal``, ``start`` and ``start_velocity`` (*batch, n_dims). One call rolls
+        out the whole batch without a Python loop over roll-outs; the result is differentiable
+        with respect to θ, g and x₀.
+
+        Args:
+            theta: shape parameters θ.
+            goal: goal g (with goal exploration: g + ε^g, Eq. 13).
+            start: initial position x₀.
+            start_velocity: initial velocity ẋ₀ (DMPs in a sequence start at rest).
+            coupling: optional c(t, x, ẋ) returning (*batch, n_dims), added to Eq. 1 as in
+                Eq. 24; evaluated once per time step (held over the step).
+
+        Returns:
+            A :class:`~torchdmp.Rollout` with (*batch, T, n_dims) positions, velocities,
+            accelerations, forcing and coupling, and the phase and basis activations.
+        """
+        theta = self._arg(
+            "theta", self.theta if theta is None else theta, (self.n_dims, self.n_basis)
+        )
+        goal = self._arg("goal", self.goal if goal is None else goal, (self.n_dims,))
+        start = self._arg("start", self.start if start is None else start, (self.n_dims,))
+        v_start = self._arg(
+            "start_velocity",
+            self.start_velocity if start_velocity is None else start_velocity,
+            (self.n_dims,),
+        )
+        forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
+        if coupling is None:
+            y, v = self._closed_form(goal, start, v_start, forcing)
+            c = None
+            u = forcing
+        else:
+            y, v, c = self._stepwise(goal, start, v_start, forcing, coupling)
+            u = forcing + c
+        tau = self.tau
+        positions = goal[..., None, :] + y
+        velocities = v / tau
+        accelerations = (self.alpha * (-self.beta * y - v) + u) / tau**2
+        return Rollout(
+            time=self.time,
+            positions=positions,
+            velocities=velocities,
+            accelerations=accelerations,
+            phase=self.phase,
+            activations=self.activations,
+            basis=self.basis,
+            forcing=forcing,
+            coupling=c,
+        )
+
+    def forcing(self, theta: torch.Tensor, goal: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+        """Forcing term g_tᵀθ of Eq. 1–2 on the time grid: (*batch, T, n_dims)."""
+        shape = torch.einsum("tb,...db->...td", self.basis, theta)  # (*batch, T, D)
+        if self.amplitude == "none":
+            return shape
+        return shape * (goal - start)[..., None, :]
+
+    def _closed_form(
+        self, goal: torch.Tensor, start: torch.Tensor, v_start: torch.Tensor, forcing: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        y0 = (start - goal)[..., None, :]  # (*batch, 1, D)
+        v0 = (self.tau * v_start)[..., None, :]
+        free = self._free[:, :, :, None]  # (T, 2, 2, 1)
+        y = free[:, 0, 0] * y0 + free[:, 0, 1] * v0 + self._forced[0] @ forcing
+        v = free[:, 1, 0] * y0 + free[:, 1, 1] * v0 + self._forced[1] @ forcing
+        return y, v
+
+    def _stepwise(
+        self,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        v_start: torch.Tensor,
+        forcing: torch.Tensor,
+        coupling: Coupling,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        st = self._steps
+        phi = st.phi.tolist()
+        g0, g1, gc = st.g0.tolist(), st.g1.tolist(), st.gc.tolist()
+        batch = forcing.shape[:-2]
+        y = (start - goal).expand(*batch, self.n_dims)
+        v = (self.tau * v_start).expand(*batch, self.n_dims)
+        ys, vs, cs = [], [], []
+        times = self.time.tolist()
+        for i in range(self.n_samples):
+            x = goal + y
+            c = coupling(times[i], x, v / self.tau)
+            if not isinstance(c, torch.Tensor) or c.shape[-1] != self.n_dims:
+                raise InvalidArgumentError(
+                    f"coupling must return a tensor of shape (*batch, {self.n_dims}), "
+                    f"got {getattr(c, 'shape', type(c))}"
+                )
+            if not bool(torch.isfinite(c).all()):
+                raise NonFiniteError(f"coupling returned NaN or inf at t = {times[i]:.4g}")
+            c = c.expand(*batch, self.n_dims)
+            ys.append(y)
+            vs.append(v)
+            cs.append(c)
+            if i + 1 < self.n_samples:
+                f_now, f_next = forcing[..., i, :], forcing[..., i + 1, :]
+                y, v = (
+                    phi[0][0] * y + phi[0][1] * v + g0[0] * f_now + g1[0] * f_next + gc[0] * c,
+                    phi[1][0] * y + phi[1][1] * v + g0[1] * f_now + g1[1] * f_next + gc[1] * c,
+                )
+        return torch.stack(ys, -2), torch.stack(vs, -2), torch.stack(cs, -2)
+
+    def _arg(self, name: str, value: torch.Tensor, suffix: tuple[int, ...]) -> torch.Tensor:
+        out = _checks.as_tensor(name, value, like=self.time, shape_suffix=suffix)
+        if not bool(torch.isfinite(out.detach()).all()):
+            raise NonFiniteError(f"{name} must be finite, but it contains NaN or inf")
+        return out
+
+    # ------------------------------------------------------------------ imitation
+    @torch.no_grad()
+    def imitate(
+        self,
+        positions: torch.Tensor,
+        *,
+        dt: float | None = None,
+        goal: torch.Tensor | None = None,
+        ridge: float = 1e-8,
+        fit_goal: bool = True,
+        fit_start: bool = True,
+    ) -> DMP:
+        """Fit θ (and optionally g and x₀) to a demonstrated trajectory by ridge regression.
+
+        The demonstration implies the forcing term f_t = τ²ẍ_t − α(β(g − x_t) − τẋ_t), with
+        velocities and accelerations from second-order finite differences. Per dimension,
+        θ = argmin ‖B θ − f / a‖² + λ‖θ‖², where B (T_demo, n_basis) is the normalised basis
+        at the demonstration's phase and a = g − x₀ the amplitude (1 for ``amplitude="none"``).
+        A dimension whose amplitude is zero gets θ = 0 (its forcing term is identically zero).
+
+        Args:
+            positions: (T_demo, n_dims) demonstrated positions, sampled every ``dt`` from t = 0.
+            dt: sampling interval of the demonstration (default: the DMP's dt).
+            goal: goal to use (default: the last demonstrated position).
+            ridge: regularisation λ ≥ 0.
+            fit_goal: set the goal parameter to ``goal``.
+            fit_start: set the start buffer to the first demonstrated position.
+
+        Returns:
+            ``self``, with θ (and g, x₀) replaced in place. The input is not modified.
+        """
+        demo = _checks.as_tensor(
+            "positions", positions, like=self.time, shape_suffix=(self.n_dims,)
+        )
+        if demo.dim() != 2 or demo.shape[0] < 3:
+            raise InvalidArgumentError(
+                f"positions must have shape (T_demo >= 3, {self.n_dims}), got {tuple(demo.shape)}"
+            )
+        _checks.finite("positions", demo)
+        step = self.dt if dt is None else _checks.positive_float("dt", dt)
+        ridge = _checks.nonnegative_float("ridge", ridge)
+        g = demo[-1] if goal is None else self._arg("goal", goal, (self.n_dims,))
+        x0 = demo[0]
+        vel = torch.gradient(demo, spacing=step, dim=0, edge_order=2)[0]
+        acc = torch.gradient(vel, spacing=step, dim=0, edge_order=2)[0]
+        tau = self.tau
+        target = tau**2 * acc - self.alpha * (self.beta * (g - demo) - tau * vel)  # (T_demo, D)
+        time = torch.arange(demo.shape[0], dtype=demo.dtype, device=demo.device) * step
+        s = phase_mod.phase(time, self.alpha_phase, tau)
+        act = phase_mod.kernels(s, self.centres, self.widths)
+        basis = phase_mod.normalised_basis(s, act)  # (T_demo, B)
+        amp = torch.ones_like(g) if self.amplitude == "none" else g - x0
+        usable = amp.abs() > 1e-12
+        scaled = torch.where(usable, target / torch.where(usable, amp, 1.0), 0.0)
+        gram = basis.T @ basis + ridge * torch.eye(
+            self.n_basis, dtype=demo.dtype, device=demo.device
+        )
+        theta = torch.linalg.solve(gram, basis.T @ scaled).T  # (D, B)
+        theta = torch.where(usable[:, None], theta, 0.0)
+        _checks.finite("fitted theta", theta)
+        self.theta.copy_(theta)
+        if fit_goal:
+            self.goal.copy_(g)
+        if fit_start:
+            self.start.copy_(x0)
+        return self
+
+    # ------------------------------------------------------------------ PI² groups
+    def pi2_groups(
+        self,
+        sigma_shape: float | torch.Tensor | list[float] = 1.0,
+        sigma_goal: float | torch.Tensor | list[float] = 0.0,
+        *,
+        primitive: int = 0,
+    ) -> list[dict]:
+        """Parameter groups for :class:`~torchdmp.PI2`: one for θ, one for g.
+
+        Args:
+            sigma_shape: exploration standard deviation of θ, a number or one per dimension.
+            sigma_goal: exploration standard deviation of g, a number or one per dimension.
+            primitive: index of this DMP in its sequence.
+        """
+        return [
+            {
+                "params": [self.theta],
+                "role": "shape",
+                "primitive": primitive,
+                "sigma": sigma_shape,
+                "activations": self.activations,
+            },
+            {"params": [self.goal], "role": "goal", "primitive": primitive, "sigma": sigma_goal},
+        ]

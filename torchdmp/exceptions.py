@@ -1,0 +1,32 @@
+"""Exceptions raised by torchdmp.
+
+Every error that torchdmp raises for bad input derives from :class:`TorchDMPError` and from
+the matching built-in (``ValueError`` or ``RuntimeError``), so ``except ValueError`` keeps
+working in user code. Messages name the offending argument and what was expected.
+"""
+
+from __future__ import annotations
+
+
+class TorchDMPError(Exception):
+    """Base class of all torchdmp errors."""
+
+
+class InvalidArgumentError(TorchDMPError, ValueError):
+    """An argument has the wrong value, shape, dtype or device."""
+
+
+class NonFiniteError(TorchDMPError, ValueError):
+    """A tensor that must be finite (parameters, costs, states) contains NaN or inf."""
+
+
+class ExplorationError(TorchDMPError, RuntimeError):
+    """PI² was used out of order, e.g. ``step`` without a pending exploration sample."""
+
+
+class SimulationError(TorchDMPError, RuntimeError):
+    """A physics roll-out diverged or could not be executed."""
+
+
+class UnreachableError(TorchDMPError, ValueError):
+    """A task-space target lies outside the robot's reachable workspace."""

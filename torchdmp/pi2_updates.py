@@ -1,0 +1,106 @@
+"""The PI² update rules as pure functions (paper Fig. 5, Eq. 7–16 and 20–23).
+
+Shapes: K roll-outs, T time steps of one primitive, D dimensions, B basis functions.
+Every function is batched over roll-outs and time; none loops over them in Python.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def reverse_cumsum(x: torch.Tensor) -> torch.Tensor:
+    """Σ_{j ≥ i} x_j along the last dimension."""
+    return x.flip(-1).cumsum(-1).flip(-1)
+
+
+def projected_noise_coefficients(noise: torch.Tensor, activations: torch.Tensor) -> torch.Tensor:
+    """(w_tᵀ ε_k) / (w_tᵀ w_t) for all k, t, d: (K, D, B), (T, B) → (K, T, D).
+
+    M_t ε = w_t (w_tᵀ ε) / (w_tᵀ w_t) is the projection of Eq. 8 for R = r I. The scalar
+    factor s/Σw (T,) and the amplitude (g − x₀) of the basis g_t cancel in M_t, so the kernel
+    activations w_t can stand in for g_t.
+    """
+    norm = (activations * activations).sum(-1)  # (T,)
+    return torch.einsum("kdb,tb->ktd", noise, activations) / norm[:, None]
+
+
+def control_cost(
+    theta: torch.Tensor, noise: torch.Tensor, activations: torch.Tensor, r: float
+) -> torch.Tensor:
+    """Immediate control cost ½ (θ + M_t ε_k)ᵀ R (θ + M_t ε_k) of Eq. 7, summed over dims: (K, T).
+
+    With R = r I and M symmetric idempotent: |θ + Mε|² = |θ|² + 2 (θᵀw)(εᵀw)/|w|² + (εᵀw)²/|w|².
+    """
+    norm = (activations * activations).sum(-1)  # (T,)
+    a = projected_noise_coefficients(noise, activations)  # (K, T, D)
+    theta_w = theta @ activations.T  # (D, T)
+    sq = (theta * theta).sum() + (2.0 * theta_w.T * a + a * a * norm[:, None]).sum(-1)
+    return 0.5 * r * sq
+
+
+def cost_to_go(
+    immediate: torch.Tensor, terminal: torch.Tensor, control: torch.Tensor | None
+) -> torch.Tensor:
+    """S(τ_i,k) of Eq. 7: (K, T) immediate, (K,) terminal, (K, T) control → (K, T).
+
+    S_i = φ + Σ_{j=i}^{N−1} r_j + Σ_{j=i+1}^{N−1} ctrl_j (the control sum starts at i + 1, as in
+    the paper).
+    """
+    s = reverse_cumsum(immediate) + terminal[:, None]
+    if control is not None:
+        s = s + reverse_cumsum(control) - control
+    return s
+
+
+def eliteness_weights(
+    costs: torch.Tensor, eliteness: float, valid: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Probabilities of Eq. 9 over roll-outs (dim 0), with λ set by eliteness h.
+
+    P_k = exp(−h (S_k − min S) / (max S − min S)) / Σ_l (…); the range is floored at 1e-10,
+    so equal costs give equal weights. Roll-outs with ``valid[k] = False`` get weight 0 and do
+    not enter min and max. ``costs`` (K, …) → (K, …).
+    """
+    if valid is None:
+        valid = torch.ones(costs.shape[0], dtype=torch.bool, device=costs.device)
+    mask = valid.reshape(-1, *([1] * (costs.dim() - 1)))
+    big = torch.finfo(costs.dtype).max
+    lo = torch.where(mask, costs, big).amin(0)
+    hi = torch.where(mask, costs, -big).amax(0)
+    span = (hi - lo).clamp_min(1e-10)
+    z = torch.where(mask, -eliteness * (costs - lo) / span, -torch.inf)
+    return torch.softmax(z, dim=0)
+
+
+def shape_update(
+    weights: torch.Tensor, noise: torch.Tensor, activations: torch.Tensor
+) -> torch.Tensor:
+    """δθ of Eq. 10–11: (K, T) weights, (K, D, B) noise, (T, B) activations → (D, B).
+
+    δθ_t = Σ_k P_t,k M_t ε_k (Eq. 10); [δθ]_j = Σ_i (N − i) w_j,i [δθ_i]_j / Σ_i (N − i) w_j,i
+    (Eq. 11). With M_t ε = w_t (w_tᵀ ε)/|w_t|², [δθ_i]_{d,j} = c_{i,d} w_{i,j} with
+    c_{i,d} = Σ_k P_i,k (w_iᵀ ε_k,d)/|w_i|².
+    """
+    n = activations.shape[0]
+    coeff = (weights[:, :, None] * projected_noise_coefficients(noise, activations)).sum(
+        0
+    )  # (T, D)
+    time_weight = torch.arange(n, 0, -1, dtype=activations.dtype, device=activations.device)
+    w = time_weight[:, None] * activations  # (T, B): (N − i) w_j,i
+    return torch.einsum("tb,td->db", w * activations, coeff) / w.sum(0)
+
+
+def goal_update(weights: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """δg = Σ_k P_k ε^g_k (Eq. 15 / 22): (K,) weights, (K, D) noise → (D,)."""
+    return weights @ noise
+
+
+def subsequent_costs(total_costs: torch.Tensor) -> torch.Tensor:
+    """S_d,k = Σ_{m=d}^{D} S(τ_0,m,k) of Eq. 20: (K, D) per-primitive totals → (K, D)."""
+    return reverse_cumsum(total_costs)
+
+
+def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
+    """1 / Σ_k P_k², between 1 (one roll-out dominates) and K (uniform). (K, …) → (…)."""
+    return 1.0 / (weights * weights).sum(0)

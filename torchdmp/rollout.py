@@ -1,0 +1,64 @@
+"""Results of DMP roll-outs: plain containers of batched tensors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One DMP roll-out, batched over leading dimensions (``*batch`` = e.g. (K,)).
+
+    Attributes:
+        time: (T,) sample times t_i = i Δt, i = 0 … T−1, from the primitive's start.
+        positions: (*batch, T, n_dims) x_t.
+        velocities: (*batch, T, n_dims) ẋ_t.
+        accelerations: (*batch, T, n_dims) ẍ_t.
+        phase: (T,) s_t of Eq. 4.
+        activations: (T, n_basis) Gaussian kernels w_j(s_t) of Eq. 3 (PI² uses them in Eq. 8, 11).
+        basis: (T, n_basis) w_j s / Σ_k w_k: Eq. 2 without the amplitude (g − x₀).
+        forcing: (*batch, T, n_dims) g_tᵀθ, the forcing term of Eq. 1.
+        coupling: (*batch, T, n_dims) the coupling term (Eq. 24) that was added, or None.
+    """
+
+    time: torch.Tensor
+    positions: torch.Tensor
+    velocities: torch.Tensor
+    accelerations: torch.Tensor
+    phase: torch.Tensor
+    activations: torch.Tensor
+    basis: torch.Tensor
+    forcing: torch.Tensor
+    coupling: torch.Tensor | None = None
+
+    @property
+    def n_samples(self) -> int:
+        """Number of time samples T."""
+        return int(self.time.shape[0])
+
+
+@dataclass(frozen=True)
+class SequenceRollout:
+    """Roll-out of a :class:`~torchdmp.DMPSequence`.
+
+    Attributes:
+        primitives: one :class:`Rollout` per primitive, in order.
+        time: (ΣT_d,) times of the concatenated path, from the start of the first primitive.
+        positions, velocities, accelerations: (*batch, ΣT_d, n_dims) concatenated path.
+        boundaries: index of the first sample of each primitive in the concatenated path.
+    """
+
+    primitives: tuple[Rollout, ...]
+    time: torch.Tensor
+    positions: torch.Tensor
+    velocities: torch.Tensor
+    accelerations: torch.Tensor
+    boundaries: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return len(self.primitives)
+
+    def __getitem__(self, index: int) -> Rollout:
+        return self.primitives[index]
