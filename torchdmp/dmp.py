@@ -19,6 +19,12 @@ Coupling = Callable[[float, torch.Tensor, torch.Tensor], torch.Tensor]
 Amplitude = Literal["goal-start", "none"]
 
 
+def _basis_response(matrix: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """Σ_j matrix[t, j] θ[..., d, j]: (T, B), (*batch, D, B) → (*batch, T, D), one GEMM."""
+    flat = theta.reshape(-1, theta.shape[-1]) @ matrix.T  # (batch·D, T)
+    return flat.reshape(*theta.shape[:-1], matrix.shape[0]).transpose(-1, -2)
+
+
 class DMP(nn.Module):
     r"""Multi-dimensional discrete DMP with one shared phase.
 
@@ -49,6 +55,10 @@ class DMP(nn.Module):
         start: initial position x₀, (n_dims,) (default zeros); a buffer.
         goal: initial goal g, (n_dims,) (default ``start``); a parameter.
         amplitude: ``"goal-start"`` (Eq. 2) or ``"none"``.
+        forcing_gain: κ multiplying the forcing term, κ g_tᵀθ (default 1: Eq. 1 literally).
+            κ = αβ makes θ dimensionless (a displacement relative to the amplitude g − x₀, as
+            in Pastor et al. 2009, where the forcing term is scaled by the spring constant);
+            the paper's exploration Σ^θ = 1 and R = 10⁻⁶ I fit that scaling.
         dtype, device: of the parameters and buffers.
 
     Example:
@@ -78,6 +88,7 @@ class DMP(nn.Module):
         start: torch.Tensor | list[float] | None = None,
         goal: torch.Tensor | list[float] | None = None,
         amplitude: Amplitude = "goal-start",
+        forcing_gain: float = 1.0,
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
     ) -> None:
@@ -97,6 +108,7 @@ class DMP(nn.Module):
                 f"amplitude must be 'goal-start' or 'none', got {amplitude!r}"
             )
         self.amplitude: Amplitude = amplitude
+        self.forcing_gain = _checks.positive_float("forcing_gain", forcing_gain)
         n_samples = round(self.duration / self.dt)
         if n_samples < 2:
             raise InvalidArgumentError(
@@ -147,7 +159,7 @@ class DMP(nn.Module):
             "activations": act,
             "basis": phase_mod.normalised_basis(s, act),
             "_free": kernels.free,
-            "_forced": kernels.forced,
+            "_forced_basis": kernels.forced @ phase_mod.normalised_basis(s, act),
         }.items():
             self.register_buffer(name, value.to(**factory), persistent=False)
 
@@ -155,7 +167,8 @@ class DMP(nn.Module):
         return (
             f"n_dims={self.n_dims}, n_basis={self.n_basis}, duration={self.duration}, "
             f"dt={self.dt}, alpha={self.alpha}, beta={self.beta}, "
-            f"alpha_phase={self.alpha_phase:.4g}, tau={self.tau}, amplitude={self.amplitude!r}"
+            f"alpha_phase={self.alpha_phase:.4g}, tau={self.tau}, amplitude={self.amplitude!r}, "
+            f"forcing_gain={self.forcing_gain:.4g}"
         )
 
     # ------------------------------------------------------------------ roll-out
@@ -199,7 +212,7 @@ class DMP(nn.Module):
         )
         forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
         if coupling is None:
-            y, v = self._closed_form(goal, start, v_start, forcing)
+            y, v = self._closed_form(theta, goal, start, v_start)
             c = None
             u = forcing
         else:
@@ -223,19 +236,33 @@ class DMP(nn.Module):
 
     def forcing(self, theta: torch.Tensor, goal: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         """Forcing term g_tᵀθ of Eq. 1–2 on the time grid: (*batch, T, n_dims)."""
-        shape = torch.einsum("tb,...db->...td", self.basis, theta)  # (*batch, T, D)
-        if self.amplitude == "none":
-            return shape
-        return shape * (goal - start)[..., None, :]
+        shape = self.forcing_gain * _basis_response(self.basis, theta)  # (*batch, T, D)
+        amp = self._amplitude(goal, start)
+        return shape if amp is None else shape * amp[..., None, :]
+
+    def _amplitude(self, goal: torch.Tensor, start: torch.Tensor) -> torch.Tensor | None:
+        return None if self.amplitude == "none" else goal - start  # (*batch, D)
 
     def _closed_form(
-        self, goal: torch.Tensor, start: torch.Tensor, v_start: torch.Tensor, forcing: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        v_start: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        # The forcing term is linear in θ with a time-constant amplitude, so its response is
+        # (kernel @ basis) θ: O(T·B) per dimension instead of O(T²).
         y0 = (start - goal)[..., None, :]  # (*batch, 1, D)
         v0 = (self.tau * v_start)[..., None, :]
         free = self._free[:, :, :, None]  # (T, 2, 2, 1)
-        y = free[:, 0, 0] * y0 + free[:, 0, 1] * v0 + self._forced[0] @ forcing
-        v = free[:, 1, 0] * y0 + free[:, 1, 1] * v0 + self._forced[1] @ forcing
+        y_forced = _basis_response(self._forced_basis[0], theta)  # (*batch, T, D)
+        v_forced = _basis_response(self._forced_basis[1], theta)
+        amp = self._amplitude(goal, start)
+        scale = self.forcing_gain if amp is None else self.forcing_gain * amp[..., None, :]
+        y_forced = y_forced * scale
+        v_forced = v_forced * scale
+        y = free[:, 0, 0] * y0 + free[:, 0, 1] * v0 + y_forced
+        v = free[:, 1, 0] * y0 + free[:, 1, 1] * v0 + v_forced
         return y, v
 
     def _stepwise(
@@ -299,7 +326,7 @@ class DMP(nn.Module):
         The demonstration implies the forcing term f_t = τ²ẍ_t − α(β(g − x_t) − τẋ_t), with
         velocities and accelerations from second-order finite differences. Per dimension,
         θ = argmin ‖B θ − f / a‖² + λ‖θ‖², where B (T_demo, n_basis) is the normalised basis
-        at the demonstration's phase and a = g − x₀ the amplitude (1 for ``amplitude="none"``).
+        at the demonstration's phase and a = κ (g − x₀) (κ for ``amplitude="none"``).
         A dimension whose amplitude is zero gets θ = 0 (its forcing term is identically zero).
 
         Args:
@@ -333,7 +360,7 @@ class DMP(nn.Module):
         s = phase_mod.phase(time, self.alpha_phase, tau)
         act = phase_mod.kernels(s, self.centres, self.widths)
         basis = phase_mod.normalised_basis(s, act)  # (T_demo, B)
-        amp = torch.ones_like(g) if self.amplitude == "none" else g - x0
+        amp = self.forcing_gain * (torch.ones_like(g) if self.amplitude == "none" else g - x0)
         usable = amp.abs() > 1e-12
         scaled = torch.where(usable, target / torch.where(usable, amp, 1.0), 0.0)
         gram = basis.T @ basis + ridge * torch.eye(

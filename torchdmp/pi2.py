@@ -308,6 +308,7 @@ class PI2(Optimizer):
             g["primitive"]: (i, g) for i, g in enumerate(self.param_groups) if g["role"] == "shape"
         }
         cost_to_go, weights = [], []
+        coefficients: dict[int, torch.Tensor] = {}
         for d in range(n_prims):
             control = None
             if d in shape_groups:
@@ -318,10 +319,12 @@ class PI2(Optimizer):
                         f"immediate costs of primitive {d} have {imm[d].shape[1]} time steps, "
                         f"but its shape group's activations have {act.shape[0]}"
                     )
+                eps = self._pending[i].to(torch.float64)
+                coefficients[d] = upd.projected_noise_coefficients(eps, act)  # (K, D, T)
                 if g["control_cost"] > 0:
                     theta = g["params"][0].detach().to(torch.float64)
                     control = upd.control_cost(
-                        theta, self._pending[i].to(torch.float64), act, g["control_cost"]
+                        theta, eps, act, g["control_cost"], coefficients=coefficients[d]
                     )
             s = upd.cost_to_go(imm[d], term[:, d], control)  # (K, T_d)
             cost_to_go.append(s)
@@ -345,7 +348,7 @@ class PI2(Optimizer):
             eps = self._pending[i].to(torch.float64)
             if group["role"] == "shape":
                 act = group["activations"].to(torch.float64)
-                delta = upd.shape_update(weights[d], eps, act)
+                delta = upd.shape_update(weights[d], eps, act, coefficients=coefficients[d])
             else:
                 delta = upd.goal_update(goal_w[:, d], eps)
             new = p.detach() + delta.to(p.dtype)

@@ -15,27 +15,36 @@ def reverse_cumsum(x: torch.Tensor) -> torch.Tensor:
 
 
 def projected_noise_coefficients(noise: torch.Tensor, activations: torch.Tensor) -> torch.Tensor:
-    """(w_tᵀ ε_k) / (w_tᵀ w_t) for all k, t, d: (K, D, B), (T, B) → (K, T, D).
+    """a_{k,d,t} = (w_tᵀ ε_k,d) / (w_tᵀ w_t): (K, D, B), (T, B) → (K, D, T).
 
-    M_t ε = w_t (w_tᵀ ε) / (w_tᵀ w_t) is the projection of Eq. 8 for R = r I. The scalar
-    factor s/Σw (T,) and the amplitude (g − x₀) of the basis g_t cancel in M_t, so the kernel
-    activations w_t can stand in for g_t.
+    M_t ε = a_t w_t is the projection of Eq. 8 for R = r I. The scalar factor s/Σw (T,) and
+    the amplitude (g − x₀) of the basis g_t cancel in M_t, so the kernel activations w_t can
+    stand in for g_t. Computed as one matrix product over all roll-outs and dimensions.
     """
+    k, d, b = noise.shape
     norm = (activations * activations).sum(-1)  # (T,)
-    return torch.einsum("kdb,tb->ktd", noise, activations) / norm[:, None]
+    flat = noise.reshape(k * d, b) @ (activations / norm[:, None]).T  # (K·D, T)
+    return flat.reshape(k, d, -1)
 
 
 def control_cost(
-    theta: torch.Tensor, noise: torch.Tensor, activations: torch.Tensor, r: float
+    theta: torch.Tensor,
+    noise: torch.Tensor,
+    activations: torch.Tensor,
+    r: float,
+    coefficients: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Immediate control cost ½ (θ + M_t ε_k)ᵀ R (θ + M_t ε_k) of Eq. 7, summed over dims: (K, T).
 
-    With R = r I and M symmetric idempotent: |θ + Mε|² = |θ|² + 2 (θᵀw)(εᵀw)/|w|² + (εᵀw)²/|w|².
+    With R = r I and M_t ε = a_t w_t (M symmetric idempotent):
+    |θ + M_t ε|² = |θ|² + 2 a_t (θᵀw_t) + a_t² |w_t|². ``coefficients`` are the a of
+    :func:`projected_noise_coefficients`, if already computed.
     """
     norm = (activations * activations).sum(-1)  # (T,)
-    a = projected_noise_coefficients(noise, activations)  # (K, T, D)
+    a = projected_noise_coefficients(noise, activations) if coefficients is None else coefficients
     theta_w = theta @ activations.T  # (D, T)
-    sq = (theta * theta).sum() + (2.0 * theta_w.T * a + a * a * norm[:, None]).sum(-1)
+    cross = (a * theta_w).sum(1)  # (K, T)
+    sq = (theta * theta).sum() + 2.0 * cross + (a * a).sum(1) * norm
     return 0.5 * r * sq
 
 
@@ -74,21 +83,23 @@ def eliteness_weights(
 
 
 def shape_update(
-    weights: torch.Tensor, noise: torch.Tensor, activations: torch.Tensor
+    weights: torch.Tensor,
+    noise: torch.Tensor,
+    activations: torch.Tensor,
+    coefficients: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """δθ of Eq. 10–11: (K, T) weights, (K, D, B) noise, (T, B) activations → (D, B).
 
     δθ_t = Σ_k P_t,k M_t ε_k (Eq. 10); [δθ]_j = Σ_i (N − i) w_j,i [δθ_i]_j / Σ_i (N − i) w_j,i
-    (Eq. 11). With M_t ε = w_t (w_tᵀ ε)/|w_t|², [δθ_i]_{d,j} = c_{i,d} w_{i,j} with
-    c_{i,d} = Σ_k P_i,k (w_iᵀ ε_k,d)/|w_i|².
+    (Eq. 11). With M_t ε = a_t w_t, [δθ_i]_{d,j} = c_{i,d} w_{i,j} with c_{i,d} = Σ_k P_i,k a_k,i,d.
+    ``coefficients`` are the a of :func:`projected_noise_coefficients`, if already computed.
     """
     n = activations.shape[0]
-    coeff = (weights[:, :, None] * projected_noise_coefficients(noise, activations)).sum(
-        0
-    )  # (T, D)
+    a = projected_noise_coefficients(noise, activations) if coefficients is None else coefficients
+    coeff = (weights[:, None, :] * a).sum(0)  # (D, T)
     time_weight = torch.arange(n, 0, -1, dtype=activations.dtype, device=activations.device)
     w = time_weight[:, None] * activations  # (T, B): (N − i) w_j,i
-    return torch.einsum("tb,td->db", w * activations, coeff) / w.sum(0)
+    return coeff @ (w * activations) / w.sum(0)
 
 
 def goal_update(weights: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:

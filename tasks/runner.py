@@ -1,0 +1,174 @@
+"""Resumable PI² learning sessions with TensorBoard logging, shared by the reproductions.
+
+A session is one learning run (one strategy, one seed). After every update its whole state
+(policy, optimizer with its random generator, learning curve) is written atomically to
+``checkpoint.pt``; a session killed at any moment and started again continues from its last
+completed update and ends exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from torchdmp import PI2, DMPSequence
+from torchdmp.checkpoint import atomic_torch_save, torch_load
+from torchdmp.exceptions import NonFiniteError
+
+
+class LearningTask(Protocol):
+    """What the runner needs from a task."""
+
+    def make_sequence(self) -> DMPSequence:
+        """The initial policy."""
+
+    def pi2_groups(self, sequence: DMPSequence) -> list[dict]:
+        """Parameter groups for PI² (exploration σ, control cost)."""
+
+    def rollout_costs(self, sequence: DMPSequence) -> tuple[Any, torch.Tensor | None]:
+        """Roll out the (noisy, batched) sequence: immediate (K, D, T) and terminal costs."""
+
+    def evaluate(self, sequence: DMPSequence) -> dict[str, float]:
+        """Noise-free evaluation metrics, including ``"total"``."""
+
+    def figure(self, sequence: DMPSequence, title: str) -> Any:
+        """A matplotlib figure of the current policy (for TensorBoard), or None."""
+
+
+@dataclass(frozen=True)
+class SessionSpec:
+    """Settings of one learning session."""
+
+    strategy: str
+    seed: int
+    n_updates: int
+    n_rollouts: int
+    decay: float
+    eliteness: float = 10.0
+
+
+@dataclass
+class SessionResult:
+    """A finished session: learning curve (index u = after u updates) and the final policy."""
+
+    spec: SessionSpec
+    history: list[dict[str, float]]
+    sequence: DMPSequence
+    resumed_from: int
+
+
+def run_session(
+    task: LearningTask,
+    spec: SessionSpec,
+    session_dir: str | os.PathLike,
+    *,
+    tensorboard_dir: str | os.PathLike | None = None,
+    figure_every: int = 10,
+    on_update: Callable[[], None] | None = None,
+    crash_after: int | None = None,
+    max_retries: int = 3,
+) -> SessionResult:
+    """Run (or resume, or just load) one learning session.
+
+    Args:
+        task: the task (policy, costs, evaluation).
+        spec: strategy, seed and PI² settings.
+        session_dir: where ``checkpoint.pt`` lives.
+        tensorboard_dir: event-file folder, or None for no TensorBoard.
+        figure_every: log the task's figure every this many updates (0: never).
+        on_update: called after every update (e.g. to advance a progress bar).
+        crash_after: testing aid: SIGKILL this process after this many updates of the run.
+        max_retries: samples to redraw when every roll-out of a sample has a non-finite cost.
+    """
+    session_dir = Path(session_dir)
+    ckpt_path = session_dir / "checkpoint.pt"
+    sequence = task.make_sequence()
+    opt = PI2(
+        task.pi2_groups(sequence),
+        n_rollouts=spec.n_rollouts,
+        strategy=spec.strategy,  # type: ignore[arg-type]
+        decay=spec.decay,
+        eliteness=spec.eliteness,
+        seed=spec.seed,
+    )
+    history: list[dict[str, float]]
+    if ckpt_path.exists():
+        ckpt = torch_load(ckpt_path)
+        if ckpt["spec"] != asdict(spec):
+            raise ValueError(
+                f"{ckpt_path} belongs to a session with settings {ckpt['spec']}, not {asdict(spec)}; "
+                "use another output directory or delete it"
+            )
+        sequence.load_state_dict(ckpt["sequence"])
+        opt.load_state_dict(ckpt["optimizer"])
+        history = ckpt["history"]
+    else:
+        history = [task.evaluate(sequence)]
+    resumed_from = opt.updates
+    if resumed_from >= spec.n_updates:
+        return SessionResult(spec, history, sequence, resumed_from)
+
+    monitor = None
+    if tensorboard_dir is not None:
+        from torchdmp.monitor import TensorBoardMonitor
+
+        monitor = TensorBoardMonitor(tensorboard_dir, purge_step=resumed_from or None)
+        if resumed_from == 0:
+            _log_eval(monitor, 0, history[0])
+    try:
+        done_here = 0
+        while opt.updates < spec.n_updates:
+            result = None
+            for attempt in range(max_retries):
+                with opt.explore():
+                    immediate, terminal = task.rollout_costs(sequence)
+                try:
+                    result = opt.step(immediate, terminal)
+                    break
+                except NonFiniteError:
+                    if attempt == max_retries - 1:
+                        raise
+            assert result is not None
+            u = opt.updates
+            metrics = task.evaluate(sequence)
+            history.append(metrics)
+            if monitor is not None:
+                monitor.log_update(u, result, opt, metrics)
+                if figure_every and (u % figure_every == 0 or u == spec.n_updates):
+                    fig = task.figure(sequence, f"{spec.strategy}, seed {spec.seed}, update {u}")
+                    if fig is not None:
+                        monitor.log_figure("policy", fig, u)
+            atomic_torch_save(
+                ckpt_path,
+                {
+                    "spec": asdict(spec),
+                    "sequence": sequence.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "history": history,
+                },
+            )
+            if on_update is not None:
+                on_update()
+            done_here += 1
+            if crash_after is not None and done_here >= crash_after:
+                if monitor is not None:
+                    monitor.flush()
+                os.kill(os.getpid(), signal.SIGKILL)
+        if monitor is not None:
+            final = history[-1]
+            monitor.log_hparams({**asdict(spec)}, {"final_total": final["total"]})
+    finally:
+        if monitor is not None:
+            monitor.close()
+    return SessionResult(spec, history, sequence, resumed_from)
+
+
+def _log_eval(monitor: Any, step: int, metrics: dict[str, float]) -> None:
+    for name, value in metrics.items():
+        monitor.writer.add_scalar(f"eval/{name}", float(value), step)

@@ -1,0 +1,268 @@
+"""The via-point task of Stulp & Schaal (2011), section IV (Eq. 17–19, Figs. 6–8).
+
+Two 3-D end-effector DMPs in sequence. The first must pass the via-point (0.65, 0.75) at
+t = 0.7 s of its duration, the second (0.55, 0.85) at t = 0.3 s of its own; z is ignored by
+the via-point cost. The cost of Eq. 17,
+
+    J = ∫ (10³ C(t) + |ẋ_t|² + ½ θᵀRθ) dt,     C^{DMP d}(t) = δ(t − t_d) |x_xy − v_d|,
+
+is evaluated per primitive and time step, as PI²'s cost-to-go (Eq. 7) sums immediate costs:
+the delta term contributes 10³ |x_xy(t_d) − v_d| at the via-point's sample, and the velocity
+term contributes |ẋ_i|² at every sample of Δt = 10 ms, summed without the factor Δt (the
+integral on a unit time step). ½ θᵀRθ with R = 10⁻⁶ I is added by :class:`torchdmp.PI2`.
+
+The paper gives no start, subgoal or end point. The defaults below are ours, chosen so
+that the initial policy (two straight minimum-jerk lines) costs about 191, the paper's
+initial cost; see :func:`initial_cost`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import torch
+
+from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
+from torchdmp.exceptions import InvalidArgumentError
+from torchdmp.pi2_updates import control_cost
+
+
+@dataclass
+class ViapointConfig:
+    """Every setting of the via-point task; the paper's values are the defaults.
+
+    Attributes:
+        viapoints: (x, y) via-point of each DMP (Eq. 18–19).
+        via_times: time of each via-point, seconds from the start of its DMP.
+        start, subgoal, end: 3-D start x₀, initial subgoal g₁ and end point g₂ (ours).
+        duration: duration of each DMP (s); dt: time step (s); n_basis: basis functions.
+        forcing_gain: κ of :class:`~torchdmp.DMP`; αβ makes θ dimensionless, the scale at
+            which the paper's Σ^θ = 1 and R = 10⁻⁶ I make sense (the control cost is then
+            "very low", as the paper says; with κ = 1 it would be about 60 per DMP).
+        n_rollouts: K; n_updates: updates per learning session.
+        sigma_shape, sigma_goal: exploration standard deviations Σ^θ, Σ^g at u = 0.
+        decay: γ; eliteness: h; control_cost: r of R = r I.
+        viapoint_weight: the 10³ of Eq. 17; velocity_weight: the weight of |ẋ|².
+        learn_end: also learn the final goal g₂ (the paper learns only the subgoal g₁).
+        seed: seed of PI²'s random generator.
+        strategy: "shape", "goal", "greedy" or "hierarchical".
+    """
+
+    viapoints: tuple[tuple[float, float], ...] = ((0.65, 0.75), (0.55, 0.85))
+    via_times: tuple[float, ...] = (0.7, 0.3)
+    start: tuple[float, float, float] = (0.88, 0.67, 0.3)
+    subgoal: tuple[float, float, float] = (0.53, 0.72, 0.3)
+    end: tuple[float, float, float] = (0.71, 0.99, 0.3)
+    duration: float = 1.0
+    dt: float = 0.01
+    n_basis: int = 10
+    forcing_gain: float = 25.0 * 6.25
+    n_rollouts: int = 8
+    n_updates: int = 40
+    sigma_shape: float = 1.0
+    sigma_goal: float = 0.02
+    decay: float = 0.95
+    eliteness: float = 10.0
+    control_cost: float = 1e-6
+    viapoint_weight: float = 1e3
+    velocity_weight: float = 1.0
+    learn_end: bool = False
+    seed: int = 0
+    strategy: str = "hierarchical"
+    extra: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise InvalidArgumentError(
+                f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}"
+            )
+        if len(self.viapoints) != 2 or len(self.via_times) != 2:
+            raise InvalidArgumentError(
+                "viapoints and via_times must each have one entry per DMP (2), got "
+                f"{len(self.viapoints)} and {len(self.via_times)}"
+            )
+        for d, v in enumerate(self.viapoints):
+            if len(v) != 2 or not all(math.isfinite(float(c)) for c in v):
+                raise InvalidArgumentError(
+                    f"viapoints[{d}] must be a finite (x, y) pair, got {v!r}"
+                )
+        for name in ("start", "subgoal", "end"):
+            value = getattr(self, name)
+            if len(value) != 3:
+                raise InvalidArgumentError(f"{name} must be a 3-D point (x, y, z), got {value!r}")
+        if not self.dt > 0 or not self.duration > 0:
+            raise InvalidArgumentError(
+                f"dt and duration must be > 0, got {self.dt}, {self.duration}"
+            )
+        n = round(self.duration / self.dt)
+        for d, t in enumerate(self.via_times):
+            if not 0.0 <= t <= (n - 1) * self.dt + 1e-12:
+                raise InvalidArgumentError(
+                    f"via_times[{d}] = {t} lies outside DMP {d + 1}'s duration "
+                    f"[0, {(n - 1) * self.dt:.3g}] s (its last sample)"
+                )
+        if self.n_rollouts < 2:
+            raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
+        if self.n_updates < 0:
+            raise InvalidArgumentError(f"n_updates must be >= 0, got {self.n_updates}")
+
+    def to_dict(self) -> dict:
+        """JSON-friendly settings (what TensorBoard logs as hyper-parameters)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"}
+
+    def replace(self, **changes) -> ViapointConfig:
+        """A copy with some settings changed (validated again)."""
+        return ViapointConfig(**{**asdict(self), **changes})
+
+
+def minimum_jerk(start: torch.Tensor, end: torch.Tensor, time: torch.Tensor, duration: float):
+    """Straight line with a bell-shaped speed: x(u) = x₀ + (g − x₀)(10u³ − 15u⁴ + 6u⁵)."""
+    u = (time / duration)[:, None]
+    return start + (end - start) * (10 * u**3 - 15 * u**4 + 6 * u**5)  # (T, 3)
+
+
+def make_sequence(config: ViapointConfig, dtype: torch.dtype = torch.float64) -> DMPSequence:
+    """Initial policy: two DMPs imitating straight minimum-jerk lines start → g₁ → end."""
+    points = [torch.tensor(p, dtype=dtype) for p in (config.start, config.subgoal, config.end)]
+    dmps = []
+    for d in range(2):
+        dmp = DMP(
+            3,
+            config.n_basis,
+            duration=config.duration,
+            dt=config.dt,
+            forcing_gain=config.forcing_gain,
+            dtype=dtype,
+        )
+        demo = minimum_jerk(points[d], points[d + 1], dmp.time, config.duration)
+        dmp.imitate(demo, goal=points[d + 1])
+        dmps.append(dmp)
+    return DMPSequence(dmps)
+
+
+def pi2_groups(sequence: DMPSequence, config: ViapointConfig) -> list[dict]:
+    """Parameter groups: θ of both DMPs, g₁ (and g₂ if ``learn_end``)."""
+    goals = [config.sigma_goal, config.sigma_goal if config.learn_end else 0.0]
+    groups = sequence.pi2_groups(config.sigma_shape, goals)
+    for g in groups:
+        g["control_cost"] = config.control_cost
+    return groups
+
+
+@dataclass(frozen=True)
+class ViapointCosts:
+    """Cost components per roll-out, primitive and time step, each (*batch, 2, T).
+
+    ``control`` is ½θᵀRθ of the (noise-free) parameters, only filled in by
+    :func:`evaluate`; during learning PI² adds the control cost itself.
+    """
+
+    viapoint: torch.Tensor
+    velocity: torch.Tensor
+    control: torch.Tensor | None = None
+
+    @property
+    def immediate(self) -> torch.Tensor:
+        """Immediate costs r_t for PI² (without control cost), (*batch, 2, T)."""
+        return self.viapoint + self.velocity
+
+    def totals(self) -> dict[str, torch.Tensor]:
+        """Each component summed over time, (*batch, 2), plus ``total`` (*batch,)."""
+        out = {"viapoint": self.viapoint.sum(-1), "velocity": self.velocity.sum(-1)}
+        if self.control is not None:
+            out["control"] = self.control.sum(-1)
+        out["total"] = sum(out.values()).sum(-1)
+        return out
+
+
+def viapoint_costs(rollout: SequenceRollout, config: ViapointConfig) -> ViapointCosts:
+    """Eq. 17–19 per primitive and time step for batched roll-outs."""
+    via, vel = [], []
+    for d, prim in enumerate(rollout.primitives):
+        x = prim.positions  # (*batch, T, 3)
+        target = torch.tensor(config.viapoints[d], dtype=x.dtype, device=x.device)
+        i = round(config.via_times[d] / config.dt)
+        c = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)  # (*batch, T)
+        c[..., i] = config.viapoint_weight * (x[..., i, :2] - target).norm(dim=-1)
+        via.append(c)
+        vel.append(config.velocity_weight * (prim.velocities**2).sum(-1))
+    return ViapointCosts(viapoint=torch.stack(via, -2), velocity=torch.stack(vel, -2))
+
+
+@torch.no_grad()
+def evaluate(
+    sequence: DMPSequence, config: ViapointConfig
+) -> tuple[SequenceRollout, ViapointCosts]:
+    """Noise-free evaluation roll-out and its cost components, control cost included."""
+    rollout = sequence()
+    costs = viapoint_costs(rollout, config)
+    control = []
+    for prim, out in zip(sequence.primitives, rollout.primitives, strict=True):
+        zero = torch.zeros(1, *prim.theta.shape, dtype=prim.theta.dtype)
+        control.append(control_cost(prim.theta, zero, out.activations, config.control_cost)[0])
+    return rollout, ViapointCosts(costs.viapoint, costs.velocity, torch.stack(control))
+
+
+def initial_cost(config: ViapointConfig | None = None) -> float:
+    """Total cost of the initial policy (the paper reports 191)."""
+    config = config or ViapointConfig()
+    _, costs = evaluate(make_sequence(config), config)
+    return float(costs.totals()["total"])
+
+
+class ViapointTask:
+    """The via-point task as a :class:`~torchdmp.tasks.runner.LearningTask`."""
+
+    def __init__(self, config: ViapointConfig) -> None:
+        self.config = config
+        self._initial_path = make_sequence(config)().positions.detach()
+
+    def make_sequence(self) -> DMPSequence:
+        return make_sequence(self.config)
+
+    def pi2_groups(self, sequence: DMPSequence) -> list[dict]:
+        return pi2_groups(sequence, self.config)
+
+    def rollout_costs(self, sequence: DMPSequence) -> tuple[torch.Tensor, None]:
+        with torch.no_grad():
+            return viapoint_costs(sequence(), self.config).immediate, None
+
+    def evaluate(self, sequence: DMPSequence) -> dict[str, float]:
+        _, costs = evaluate(sequence, self.config)
+        totals = costs.totals()
+        metrics = {"total": float(totals["total"])}
+        for name in ("viapoint", "velocity", "control"):
+            for d in range(2):
+                metrics[f"{name}_dmp{d + 1}"] = float(totals[name][d])
+        for axis, value in zip("xyz", sequence[0].goal.tolist(), strict=True):
+            metrics[f"subgoal_{axis}"] = value
+        return metrics
+
+    def figure(self, sequence: DMPSequence, title: str):
+        from torchdmp.tasks.figures import plt
+
+        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        draw_paths(ax, self.config, self._initial_path, sequence().positions.detach(), title)
+        fig.tight_layout()
+        return fig
+
+
+def draw_paths(
+    ax, config: ViapointConfig, initial: torch.Tensor, learned: torch.Tensor, title: str
+):
+    """x–y end-effector paths, initial (light) and learned (dark), with via-points (Figs. 6–7)."""
+    n = round(config.duration / config.dt)
+    ax.plot(initial[:, 0], initial[:, 1], color="0.75", lw=2, label="initial")
+    ax.plot(learned[:n, 0], learned[:n, 1], color="tab:blue", lw=2, label="DMP 1")
+    ax.plot(learned[n:, 0], learned[n:, 1], color="tab:purple", lw=2, label="DMP 2")
+    for d, v in enumerate(config.viapoints):
+        ax.plot(*v, "kx", ms=9, mew=2)
+        ax.annotate(f"via {d + 1}", v, textcoords="offset points", xytext=(5, 5), fontsize=8)
+    ax.plot(learned[n, 0], learned[n, 1], "o", color="tab:red", ms=5, label="subgoal g1")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
