@@ -1,1 +1,1 @@
-"""Tasks of Stulp & Schaal (2011): the via-point task (section IV) and pick-and-place (section V)."""
+"""Tasks of Stulp & Schaal (2011): via-point (section IV) and pick-and-place (section V)."""

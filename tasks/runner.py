@@ -102,8 +102,8 @@ def run_session(
         ckpt = torch_load(ckpt_path)
         if ckpt["spec"] != asdict(spec):
             raise ValueError(
-                f"{ckpt_path} belongs to a session with settings {ckpt['spec']}, not {asdict(spec)}; "
-                "use another output directory or delete it"
+                f"{ckpt_path} belongs to a session with settings {ckpt['spec']}, "
+                f"not {asdict(spec)}; use another output directory or delete it"
             )
         sequence.load_state_dict(ckpt["sequence"])
         opt.load_state_dict(ckpt["optimizer"])

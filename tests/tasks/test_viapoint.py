@@ -9,11 +9,11 @@ import sys
 
 import pytest
 import torch
+from torchdmp.tasks import reproduce_viapoint
+from torchdmp.tasks.viapoint import ViapointConfig, initial_cost, make_sequence, viapoint_costs
 
 from torchdmp import Rollout, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
-from torchdmp.tasks import reproduce_viapoint
-from torchdmp.tasks.viapoint import ViapointConfig, initial_cost, make_sequence, viapoint_costs
 
 F64 = torch.float64
 
@@ -129,7 +129,6 @@ def test_short_reproduction_writes_valid_results(tmp_path) -> None:
     for name in results["strategies"]:
         acc = EventAccumulator(str(out / "tensorboard" / name / "seed0"))
         acc.Reload()
-        tags = acc.Tags()
         totals = [e.value for e in acc.Scalars("eval/total")]
         assert totals == pytest.approx(results["strategies"][name]["learning_curves"][0], rel=1e-6)
         for tag in (
