@@ -105,6 +105,7 @@ def config_from_args(args: argparse.Namespace) -> ViapointConfig:
         sigma_goal=args.sigma_goal,
         decay=args.decay,
         eliteness=args.eliteness,
+        learn_end=args.learn_end,
     )
 
 

@@ -258,3 +258,16 @@ def test_bad_rollout_arguments() -> None:
     if torch.device("meta") != dmp.time.device:
         with pytest.raises(InvalidArgumentError, match="device"):
             dmp(goal=torch.zeros(2, device="meta"))
+
+
+def test_forcing_gain_rescales_theta() -> None:
+    """κ g_tᵀθ: a DMP with gain κ and θ equals one with gain 1 and κ θ, also for imitation."""
+    torch.manual_seed(6)
+    theta = torch.randn(2, 6, dtype=F64)
+    plain = DMP(2, 6, start=[0.0, 0.1], goal=[0.5, 0.9], dtype=F64)
+    scaled = DMP(2, 6, start=[0.0, 0.1], goal=[0.5, 0.9], forcing_gain=156.25, dtype=F64)
+    torch.testing.assert_close(scaled(theta=theta).positions, plain(theta=156.25 * theta).positions)
+    demo = plain(theta=100 * theta).positions.detach()
+    scaled.imitate(demo, goal=plain.goal)
+    plain.imitate(demo, goal=plain.goal)
+    torch.testing.assert_close(156.25 * scaled.theta.detach(), plain.theta.detach())

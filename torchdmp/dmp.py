@@ -31,12 +31,13 @@ class DMP(nn.Module):
     Transformation system (Eq. 1, written with Ijspeert's temporal scaling τ; for τ = 1 it is
     the paper's equation literally), canonical system (Eq. 4) and basis (Eq. 2–3)::
 
-        τ² ẍ = α (β (g − x) − τ ẋ) + g_tᵀθ + c(t, x, ẋ)
+        τ² ẍ = α (β (g − x) − τ ẋ) + κ g_tᵀθ + c(t, x, ẋ)
         τ ṡ  = −α_s s,                 s(0) = 1
         [g_t]_j = w_j(s) s / Σ_k w_k(s) · (g − x₀),   w_j = exp(−½ h_j (s − c_j)²)
 
     Each of the ``n_dims`` dimensions has its own goal ``g`` and shape ``θ``; all share the
-    phase. ``c`` is an optional coupling term (Eq. 24). With ``amplitude="none"`` the factor
+    phase. ``c`` is an optional coupling term (Eq. 24); κ is ``forcing_gain`` (default 1).
+    With ``amplitude="none"`` the factor
     (g − x₀) is dropped, which avoids the known sign flip of the forcing term when goal
     learning moves g across x₀; ``"goal-start"`` (the paper's form) is the default.
 
