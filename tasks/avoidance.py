@@ -1,0 +1,107 @@
+"""Obstacle avoidance of the transported object as a DMP coupling term (paper Eq. 24).
+
+p is the vector from the closest point on a shelf to the closest point on the object (a
+vertical cylinder). The field acts when |p| < 0.15 m, pushing along p/|p| with strength
+F = 30 (0.15 − |p|) (the paper's sentence has the inequality reversed; its formula for F
+only makes sense this way), its z component divided by 3, and the top face of the shelf
+the object is placed on is not avoided (footnote 2). The closest shelf is the one avoided.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class AvoidanceField:
+    """Eq. 24's potential field. Defaults are the paper's numbers."""
+
+    reach: float = 0.15
+    gain: float = 30.0
+    z_divisor: float = 3.0
+
+
+@dataclass(frozen=True)
+class Separation:
+    """Cylinder–box separation for every box: each field has leading dims (*batch, B).
+
+    Attributes:
+        p: (*batch, B, 3) vector from the box's closest point to the cylinder's closest point.
+        normal: (*batch, B, 3) unit vector pointing from the box to the cylinder, defined also
+            where they touch (p = 0): vertical when the cylinder is above or below the box,
+            horizontal otherwise.
+        above: (*batch, B) the cylinder's bottom is at or above the box's top face.
+    """
+
+    p: torch.Tensor
+    normal: torch.Tensor
+    above: torch.Tensor
+
+
+def cylinder_box_vectors(
+    axis_xy: torch.Tensor,
+    z_low: torch.Tensor,
+    z_high: torch.Tensor,
+    radius: float,
+    centres: torch.Tensor,
+    half_sizes: torch.Tensor,
+    tolerance: float = 1e-6,
+) -> Separation:
+    """Closest-point vectors from axis-aligned boxes to a vertical cylinder.
+
+    Args:
+        axis_xy: (*batch, 2) horizontal position of the cylinder's axis.
+        z_low, z_high: (*batch,) heights of its bottom and top faces.
+        radius: cylinder radius.
+        centres, half_sizes: (B, 3) axis-aligned boxes.
+        tolerance: how far (m) below a top face the bottom may be and still count as above.
+    """
+    lo, hi = centres - half_sizes, centres + half_sizes  # (B, 3)
+    xy = axis_xy[..., None, :]  # (*batch, 1, 2)
+    horizontal = xy - torch.maximum(torch.minimum(xy, hi[:, :2]), lo[:, :2])  # (*batch, B, 2)
+    dist = horizontal.norm(dim=-1, keepdim=True)
+    gap = (dist - radius).clamp_min(0.0)
+    h_dir = torch.where(dist > 0, horizontal / dist.clamp_min(1e-12), 0.0)
+    zl, zh = z_low[..., None], z_high[..., None]  # (*batch, 1)
+    above = zl >= hi[:, 2] - tolerance
+    below = zh <= lo[:, 2] + tolerance
+    dz = torch.where(zl > hi[:, 2], zl - hi[:, 2], torch.where(zh < lo[:, 2], zh - lo[:, 2], 0.0))
+    p = torch.cat([gap * h_dir, dz[..., None]], dim=-1)
+    sign = torch.where(above, 1.0, torch.where(below, -1.0, 0.0))[..., None]
+    vertical = torch.cat([torch.zeros_like(h_dir), torch.ones_like(dz[..., None])], dim=-1)
+    flat = torch.cat([h_dir, torch.zeros_like(dz[..., None])], dim=-1)
+    normal = torch.where(sign != 0, sign * vertical, flat)
+    norm = p.norm(dim=-1, keepdim=True)
+    normal = torch.where(norm > 0, p / norm.clamp_min(1e-12), normal)
+    return Separation(p=p, normal=normal, above=above)
+
+
+def avoidance_acceleration(
+    separation: Separation,
+    exempt_top: torch.Tensor,
+    field: AvoidanceField = AvoidanceField(),
+) -> torch.Tensor:
+    """ẍ_avoid = F p/|p| for the closest box, F = gain (reach − |p|) if |p| < reach; z / 3.
+
+    Args:
+        separation: from :func:`cylinder_box_vectors`.
+        exempt_top: (B,) True for the shelf the object is placed on: while the object is
+            above its top face, that shelf is not avoided.
+        field: the field's constants.
+
+    Returns:
+        (*batch, 3) avoidance acceleration; zero when no box is within reach.
+    """
+    dist = separation.p.norm(dim=-1)  # (*batch, B)
+    dist = torch.where(exempt_top & separation.above, torch.inf, dist)
+    closest = dist.argmin(dim=-1, keepdim=True)  # (*batch, 1)
+    d = dist.gather(-1, closest)[..., 0]  # (*batch,)
+    index = closest[..., None].expand(*closest.shape, 3)
+    direction = separation.normal.gather(-2, index)[..., 0, :]  # (*batch, 3)
+    strength = torch.where(d < field.reach, field.gain * (field.reach - d), 0.0)
+    scale = torch.tensor(
+        [1.0, 1.0, 1.0 / field.z_divisor], dtype=direction.dtype, device=direction.device
+    )
+    return strength[..., None] * direction * scale

@@ -1,0 +1,91 @@
+"""Eq. 24's obstacle-avoidance field on crafted object poses."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchdmp.tasks.avoidance import AvoidanceField, avoidance_acceleration, cylinder_box_vectors
+
+F64 = torch.float64
+# two shelves: front edge at y = 0.6, tops at z = 0.51 and 0.91, 2 cm thick
+CENTRES = torch.tensor([[0.0, 0.8, 0.5], [0.0, 0.8, 0.9]], dtype=F64)
+HALVES = torch.tensor([[0.4, 0.2, 0.01], [0.4, 0.2, 0.01]], dtype=F64)
+R, H = 0.04, 0.30
+
+
+def accel(x, y, z_low, exempt=(False, False), boxes=slice(None)):
+    sep = cylinder_box_vectors(
+        torch.tensor([[x, y]], dtype=F64),
+        torch.tensor([z_low], dtype=F64),
+        torch.tensor([z_low + H], dtype=F64),
+        R,
+        CENTRES[boxes],
+        HALVES[boxes],
+    )
+    return avoidance_acceleration(sep, torch.tensor(exempt)[boxes])[0], sep
+
+
+def test_object_in_front_of_a_shelf_edge_is_pushed_out_horizontally() -> None:
+    # axis at y = 0.6 - 0.04 - 0.05: 5 cm gap to the front face; vertically overlapping shelf 2
+    acc, sep = accel(0.0, 0.51, 0.75)
+    torch.testing.assert_close(sep.p[0, 1], torch.tensor([0.0, -0.05, 0.0], dtype=F64))
+    torch.testing.assert_close(acc, torch.tensor([0.0, -30.0 * 0.10, 0.0], dtype=F64))
+
+
+def test_vertical_push_is_divided_by_three() -> None:
+    # top of the object 5 cm under shelf 2 (bottom face at 0.89), inside the cupboard
+    acc, _ = accel(0.0, 0.8, 0.89 - 0.05 - H, boxes=slice(1, 2))
+    assert acc[2].item() == pytest.approx(-30.0 * (0.15 - 0.05) / 3.0)
+    assert acc[:2].abs().max().item() == 0.0
+
+
+def test_resting_on_a_shelf_pushes_up_at_full_strength() -> None:
+    acc, _ = accel(0.0, 0.8, 0.51)  # standing on shelf 1 (|p| = 0)
+    torch.testing.assert_close(acc, torch.tensor([0.0, 0.0, 30 * 0.15 / 3], dtype=F64))
+
+
+def test_top_of_the_placement_shelf_is_not_avoided() -> None:
+    # 2 cm above shelf 1 (its top avoided unless it is the placement shelf)
+    active, _ = accel(0.0, 0.8, 0.53, boxes=slice(0, 1))
+    assert active[2].item() == pytest.approx(30 * 0.13 / 3)
+    exempt, _ = accel(0.0, 0.8, 0.53, exempt=(True, False), boxes=slice(0, 1))
+    assert exempt.abs().max().item() == 0.0
+    # with both shelves, exempting shelf 1 leaves shelf 2, 6 cm above the object's top
+    both, _ = accel(0.0, 0.8, 0.53, exempt=(True, False))
+    assert both[2].item() == pytest.approx(-30 * 0.09 / 3)
+    # but under the placement shelf's front edge it is avoided
+    under, _ = accel(0.0, 0.5, 0.45 - H, exempt=(False, True))  # 4 cm under shelf 1's bottom
+    assert under[2].item() < 0
+
+
+def test_no_field_beyond_fifteen_centimetres_and_closest_shelf_wins() -> None:
+    far, _ = accel(0.0, 0.6 - R - 0.16, 0.6)
+    assert far.abs().max().item() == 0.0
+    # 3 cm above shelf 1, 7 cm below shelf 2 → shelf 1 (closer) pushes up
+    acc, _ = accel(0.0, 0.8, 0.54 - 0.0)
+    gap_up = 0.89 - (0.54 + H)
+    assert gap_up > 0.03
+    assert acc[2].item() == pytest.approx(30 * (0.15 - 0.03) / 3)
+
+
+def test_field_is_the_negative_gradient_of_its_potential() -> None:
+    """F p/|p| = −∇U with U = ½ gain (reach − |p|)², checked by central differences."""
+    field = AvoidanceField()
+    x0 = torch.tensor([0.03, 0.47, 0.62], dtype=F64)  # in front of, and below, shelf 2's edge
+
+    def potential(x):
+        sep = cylinder_box_vectors(x[None, :2], x[None, 2], x[None, 2] + H, R, CENTRES, HALVES)
+        d = sep.p.norm(dim=-1).min()
+        return 0.5 * field.gain * max(field.reach - d.item(), 0.0) ** 2
+
+    acc, _ = accel(*x0.tolist())
+    eps = 1e-6
+    grad = torch.zeros(3, dtype=F64)
+    for i in range(3):
+        e = torch.zeros(3, dtype=F64)
+        e[i] = eps
+        grad[i] = (potential(x0 + e) - potential(x0 - e)) / (2 * eps)
+    scale = torch.tensor([1.0, 1.0, 1.0 / 3.0], dtype=F64)
+    assert acc.abs().max() > 0.5
+    torch.testing.assert_close(acc, -grad * scale, atol=1e-6, rtol=1e-6)
