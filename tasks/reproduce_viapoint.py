@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from torchdmp.checkpoint import atomic_write_json
 from torchdmp.tasks import figures
 from torchdmp.tasks.runner import SessionResult, SessionSpec, run_session
 from torchdmp.tasks.viapoint import (
@@ -31,8 +33,6 @@ from torchdmp.tasks.viapoint import (
     evaluate,
     make_sequence,
 )
-
-from torchdmp.checkpoint import atomic_write_json
 
 STRATEGY_ORDER = ("shape", "goal", "greedy", "hierarchical")
 #: The paper's total costs (section IV, Figs. 6–8).

@@ -31,9 +31,11 @@ def _min_jerk(start: torch.Tensor, end: torch.Tensor, n: int) -> torch.Tensor:
     """(n, D) minimum-jerk interpolation from start (D,) to end (D,)."""
     s = torch.linspace(0.0, 1.0, n, dtype=torch.float64)
     s = 10 * s**3 - 15 * s**4 + 6 * s**5
-    return torch.as_tensor(start, dtype=torch.float64) + (
-        torch.as_tensor(end, dtype=torch.float64) - torch.as_tensor(start, dtype=torch.float64)
-    ) * s[:, None]
+    return (
+        torch.as_tensor(start, dtype=torch.float64)
+        + (torch.as_tensor(end, dtype=torch.float64) - torch.as_tensor(start, dtype=torch.float64))
+        * s[:, None]
+    )
 
 
 @pytest.fixture(scope="session")

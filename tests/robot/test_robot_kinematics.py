@@ -45,7 +45,9 @@ def straight_lines(min_jerk, k: int = 3, n: int = 300) -> torch.Tensor:
 def test_rest_posture_puts_the_hand_at_the_documented_pose():
     pos, rot = mujoco_site_pose(np.array([REST_POSTURE]))
     np.testing.assert_allclose(pos[0], REST_GRASP.numpy(), atol=1e-3)
-    assert orientation_error_angle(torch.as_tensor(rot[0]), torch.as_tensor(hand_orientation())) < 1e-3
+    assert (
+        orientation_error_angle(torch.as_tensor(rot[0]), torch.as_tensor(hand_orientation())) < 1e-3
+    )
 
 
 def test_straight_line_tracking_orientation_and_limits(mapper, min_jerk):
@@ -92,7 +94,7 @@ def test_batch_rows_are_independent(mapper, min_jerk):
 def test_solve_pose_reaches_targets_on_all_three_reachable_shelves(mapper, scene):
     targets = torch.as_tensor(np.stack([scene.grasp_position(s) for s in (1, 2, 3)]))
     q = mapper.solve_pose(targets)
-    pos, rot = mujoco_site_pose(q.numpy())
+    pos, _ = mujoco_site_pose(q.numpy())
     np.testing.assert_allclose(pos, targets.numpy(), atol=1e-5)
     lo, hi = arm_joint_limits()
     margin = np.minimum(q.numpy() - lo, hi - q.numpy()).min()

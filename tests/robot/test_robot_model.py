@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import pytorch_kinematics as pk
 import torch
-
 from torchdmp.assets import MODEL_FILES, model_path
+
 from torchdmp.robot.model import (
     ARM_JOINTS,
     FLANGE_SITE,
@@ -30,7 +30,15 @@ DH_TABLE = [
     (0.0, 0.0, 0.06),
 ]
 SHOULDER_HEIGHT = 0.346
-LIMITS = [(-2.6, 2.6), (-2.0, 2.0), (-2.8, 2.8), (-0.9, 3.1), (-4.76, 1.24), (-1.6, 1.6), (-3.0, 3.0)]
+LIMITS = [
+    (-2.6, 2.6),
+    (-2.0, 2.0),
+    (-2.8, 2.8),
+    (-0.9, 3.1),
+    (-4.76, 1.24),
+    (-1.6, 1.6),
+    (-3.0, 3.0),
+]
 LINK_MASSES = [10.7677, 3.8749, 1.8023, 2.1727, 0.3566, 0.4092, 0.0755]
 
 
@@ -68,7 +76,7 @@ def test_model_files_are_package_data():
 def test_scene_includes_the_robot_file_not_a_copy():
     scene_text = model_path("scene").read_text()
     assert '<include file="../wam/wam_bh280.xml"/>' in scene_text
-    assert "<joint name=\"wam_j1\"" not in scene_text
+    assert '<joint name="wam_j1"' not in scene_text
     robot, scene = load_robot_model(), load_scene_model()
     for name in ARM_JOINTS:
         np.testing.assert_array_equal(robot.joint(name).range, scene.joint(name).range)
@@ -108,7 +116,9 @@ def test_hand_coupling_distal_follows_one_third_of_proximal():
     prox, dist = d.joint("bh_f1_prox").qpos[0], d.joint("bh_f1_dist").qpos[0]
     assert prox == pytest.approx(1.2, abs=0.05)
     assert dist == pytest.approx(prox / 3.0, abs=2e-3)
-    assert d.joint("bh_f2_spread").qpos[0] == pytest.approx(d.joint("bh_f1_spread").qpos[0], abs=2e-3)
+    assert d.joint("bh_f2_spread").qpos[0] == pytest.approx(
+        d.joint("bh_f1_spread").qpos[0], abs=2e-3
+    )
 
 
 def test_pk_mjcf_loader_bug_still_needs_the_workaround():

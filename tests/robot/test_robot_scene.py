@@ -16,7 +16,7 @@ def test_cylinder_matches_the_paper(scene):
     assert 2 * scene.cylinder_half_height == pytest.approx(0.30)
     assert scene.cylinder_radius == pytest.approx(0.04)
     # it starts standing on the centre shelf, in the cupboard
-    x, y, z = scene.cylinder_initial_position
+    _, y, z = scene.cylinder_initial_position
     assert z - scene.cylinder_half_height == pytest.approx(scene.shelf_tops[CENTRE_SHELF], abs=1e-9)
     assert y - scene.cylinder_radius >= scene.front_y
     np.testing.assert_allclose(scene.cylinder_initial_quat, [1, 0, 0, 0])
@@ -47,17 +47,22 @@ def test_grasp_position_is_on_the_cylinder_axis(scene):
 
 def test_point_box_vectors_match_brute_force(scene):
     centres, halves = scene.shelf_boxes()
-    points = torch.as_tensor(np.random.default_rng(0).uniform([-0.5, 0.4, -0.5], [0.5, 1.2, 1.0], (200, 3)))
+    points = torch.as_tensor(
+        np.random.default_rng(0).uniform([-0.5, 0.4, -0.5], [0.5, 1.2, 1.0], (200, 3))
+    )
     p = point_box_vectors(points, centres, halves)  # (200, 4, 3)
     # brute force: closest point on a dense grid of each box's surface and interior
     for b in range(4):
         c, h = centres[b].numpy(), halves[b].numpy()
         grid = np.stack(
-            np.meshgrid(*[np.linspace(c[i] - h[i], c[i] + h[i], 41) for i in range(3)], indexing="ij"), -1
+            np.meshgrid(
+                *[np.linspace(c[i] - h[i], c[i] + h[i], 81) for i in range(3)], indexing="ij"
+            ),
+            -1,
         ).reshape(-1, 3)
         for i in range(0, 200, 20):
             dist = np.linalg.norm(grid - points[i].numpy(), axis=-1).min()
-            assert float(p[i, b].norm()) == pytest.approx(dist, abs=0.011)
+            assert float(p[i, b].norm()) == pytest.approx(dist, abs=0.006)
     inside = centres[:1].clone()
     assert float(point_box_vectors(inside, centres, halves)[0, 0].norm()) == 0.0
     with pytest.raises(InvalidArgumentError, match=r"\(\.\.\., 3\)"):

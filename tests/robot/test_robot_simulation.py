@@ -23,7 +23,9 @@ def tilt_degrees(quat: torch.Tensor) -> torch.Tensor:
 def reach(mapper, min_jerk):
     """Three 1 s reaches from rest toward the cupboard, then 0.2 s holding still."""
     start = torch.tensor(REST_GRASP_POSITION, dtype=torch.float64)
-    ends = [start + torch.tensor(v) for v in ([0.0, 0.1, -0.1], [0.15, 0.05, 0.1], [-0.15, 0.1, 0.0])]
+    ends = [
+        start + torch.tensor(v) for v in ([0.0, 0.1, -0.1], [0.15, 0.05, 0.1], [-0.15, 0.1, 0.0])
+    ]
     x = torch.stack([torch.cat([min_jerk(start, e, 300), e.expand(60, 3)]) for e in ends])
     traj = mapper.map(x)
     hand = torch.tensor(HAND_OPEN, dtype=torch.float64).expand(3, x.shape[1], 4)
@@ -55,7 +57,7 @@ def test_feedforward_inverse_dynamics_improves_tracking(reach):
 
 
 def test_rollouts_are_deterministic_and_independent_of_batching(executor, reach):
-    x, traj, hand = reach
+    _, traj, hand = reach
     a = executor.execute(traj.q, traj.qd, traj.qdd, hand)
     b = executor.execute(traj.q, traj.qd, traj.qdd, hand)
     assert torch.equal(a.qpos, b.qpos) and torch.equal(a.arm_torque, b.arm_torque)
@@ -84,16 +86,21 @@ def test_scripted_grasp_closes_lifts_10cm_and_holds(lift_and_release, scene):
     assert float(lifted.min()) >= 0.10
     assert not bool(res.object_supported[0, end["lift"] : end["hold"] + 1].any())
     # it stays in the hand: fixed offset to the grasp site while held up
-    rel = res.object_pos[0, end["lift"] : end["hold"] + 1] - res.grasp_pos[0, end["lift"] : end["hold"] + 1]
+    rel = (
+        res.object_pos[0, end["lift"] : end["hold"] + 1]
+        - res.grasp_pos[0, end["lift"] : end["hold"] + 1]
+    )
     assert float((rel - rel[0]).norm(dim=-1).max()) < 0.005
 
 
 def test_release_on_shelf_leaves_the_cylinder_standing(lift_and_release, scene, executor):
-    motion, res = lift_and_release
+    _, res = lift_and_release
     final = res.object_pos[0, -1]
     assert not bool(res.object_in_hand[0, -1]) and bool(res.object_supported[0, -1])
     assert float(tilt_degrees(res.object_quat[0, -1])) < 2.0
-    assert float(res.object_bottom_z[0, -1]) == pytest.approx(scene.shelf_tops[CENTRE_SHELF], abs=3e-3)
+    assert float(res.object_bottom_z[0, -1]) == pytest.approx(
+        scene.shelf_tops[CENTRE_SHELF], abs=3e-3
+    )
     assert float(final[1]) > scene.front_y + scene.cylinder_radius  # fully on the shelf
     speed = (res.object_pos[0, -1] - res.object_pos[0, -11]).norm() / (10 * executor.control_dt)
     assert float(speed) < 0.01
@@ -105,12 +112,15 @@ def test_transport_to_upper_shelf(mapper, executor, scene):
     res = executor.execute(traj.q, traj.qd, traj.qdd, motion.hand[None])
     end = motion.segment_end
     assert bool(res.object_in_hand[0, end["close"] : end["set_down"] + 1].all())
-    assert float(res.object_bottom_z[0, -1]) == pytest.approx(scene.shelf_tops[UPPER_SHELF], abs=3e-3)
+    assert float(res.object_bottom_z[0, -1]) == pytest.approx(
+        scene.shelf_tops[UPPER_SHELF], abs=3e-3
+    )
     assert float(tilt_degrees(res.object_quat[0, -1])) < 2.0
 
 
-def test_divergence_is_flagged_and_never_returns_nan(reach):
-    x, traj, hand = reach
+def test_divergence_is_flagged_and_never_returns_nan(reach, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its instability warning to ./MUJOCO_LOG.TXT
+    _, traj, hand = reach
     with MujocoExecutor(nthread=1, kp=np.full(7, 1e9), kd=np.zeros(7)) as unstable:
         q = traj.q[:1].clone()
         q[:, 10:] += 0.05  # a reference jump excites the far too stiff servo

@@ -9,11 +9,11 @@ import sys
 
 import pytest
 import torch
-from torchdmp.tasks import reproduce_viapoint
-from torchdmp.tasks.viapoint import ViapointConfig, initial_cost, make_sequence, viapoint_costs
 
 from torchdmp import Rollout, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
+from torchdmp.tasks import reproduce_viapoint
+from torchdmp.tasks.viapoint import ViapointConfig, initial_cost, make_sequence, viapoint_costs
 
 F64 = torch.float64
 
