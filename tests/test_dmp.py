@@ -231,6 +231,8 @@ def test_imitation_zero_amplitude_dimension_gets_zero_theta() -> None:
         ({"alpha": -1.0}, "alpha"),
         ({"goal": [1.0, 2.0, 3.0]}, "goal"),
         ({"amplitude": "weird"}, "amplitude"),
+        ({"centres": [0.5, 0.1]}, "centres"),
+        ({"widths": [1.0, 1.0, 1.0, 1.0, -1.0]}, "widths"),
     ],
 )
 def test_bad_construction_arguments(kwargs: dict, word: str) -> None:
@@ -271,3 +273,15 @@ def test_forcing_gain_rescales_theta() -> None:
     scaled.imitate(demo, goal=plain.goal)
     plain.imitate(demo, goal=plain.goal)
     torch.testing.assert_close(156.25 * scaled.theta.detach(), plain.theta.detach())
+
+
+def test_explicit_centres_and_widths_are_used() -> None:
+    centres, widths = [1.0, 0.6, 0.3, 0.1, 0.02], [50.0, 60.0, 70.0, 80.0, 90.0]
+    dmp = DMP(1, 5, centres=centres, widths=widths, dtype=F64)
+    s = dmp.phase
+    expected = torch.exp(
+        -0.5
+        * torch.tensor(widths, dtype=F64)
+        * (s[:, None] - torch.tensor(centres, dtype=F64)) ** 2
+    )
+    torch.testing.assert_close(dmp.activations, expected)

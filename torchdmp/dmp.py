@@ -25,6 +25,19 @@ def _basis_response(matrix: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
     return flat.reshape(*theta.shape[:-1], matrix.shape[0]).transpose(-1, -2)
 
 
+def _basis_argument(
+    name: str, value: torch.Tensor | list[float] | None, default: torch.Tensor, n_basis: int
+) -> torch.Tensor:
+    if value is None:
+        return default
+    out = torch.as_tensor(value, dtype=torch.float64).detach().cpu()
+    if out.shape != (n_basis,) or not bool(torch.isfinite(out).all()):
+        raise InvalidArgumentError(f"{name} must be {n_basis} finite numbers, got {value!r}")
+    if name == "widths" and bool((out <= 0).any()):
+        raise InvalidArgumentError(f"widths must be > 0, got {out.tolist()}")
+    return out
+
+
 class DMP(nn.Module):
     r"""Multi-dimensional discrete DMP with one shared phase.
 
@@ -53,6 +66,9 @@ class DMP(nn.Module):
         beta: β (default α/4: critically damped).
         alpha_phase: canonical-system gain α_s (default −ln 0.01, so s(duration) = 0.01).
         tau: temporal scaling τ (default ``duration``).
+        centres: kernel centres c_j in phase, (n_basis,) (default: the phase at times evenly
+            spaced over the duration).
+        widths: kernel widths h_j, (n_basis,) (default: 1 / (0.55 Δc_j)²).
         start: initial position x₀, (n_dims,) (default zeros); a buffer.
         goal: initial goal g, (n_dims,) (default ``start``); a parameter.
         amplitude: ``"goal-start"`` (Eq. 2) or ``"none"``.
@@ -86,6 +102,8 @@ class DMP(nn.Module):
         beta: float | None = None,
         alpha_phase: float | None = None,
         tau: float | None = None,
+        centres: torch.Tensor | list[float] | None = None,
+        widths: torch.Tensor | list[float] | None = None,
         start: torch.Tensor | list[float] | None = None,
         goal: torch.Tensor | list[float] | None = None,
         amplitude: Amplitude = "goal-start",
@@ -147,9 +165,11 @@ class DMP(nn.Module):
         kernels = integrator.response_kernels(steps, n_samples)
         time = torch.arange(n_samples, dtype=torch.float64) * self.dt
         s = phase_mod.phase(time, self.alpha_phase, self.tau)
-        centres, widths = phase_mod.centres_and_widths(
+        default_c, default_h = phase_mod.centres_and_widths(
             n_basis, self.alpha_phase, self.duration, self.tau
         )
+        centres = _basis_argument("centres", centres, default_c, n_basis)
+        widths = _basis_argument("widths", widths, default_h, n_basis)
         act = phase_mod.kernels(s, centres, widths)
         self._steps = steps
         for name, value in {
