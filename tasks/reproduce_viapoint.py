@@ -81,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subgoal", type=_pair, default=d.subgoal, metavar="X,Y,Z")
     p.add_argument("--end", type=_pair, default=d.end, metavar="X,Y,Z")
     p.add_argument(
+        "--learn-end",
+        action="store_true",
+        help="also learn the final goal g2 (the paper learns only the subgoal g1)",
+    )
+    p.add_argument(
         "--figure-every",
         type=int,
         default=10,

@@ -162,7 +162,8 @@ def run_session(
                 os.kill(os.getpid(), signal.SIGKILL)
         if monitor is not None:
             final = history[-1]
-            monitor.log_hparams({**asdict(spec)}, {"final_total": final["total"]})
+            hparams = {**getattr(task, "hparams", dict)(), **asdict(spec)}
+            monitor.log_hparams(hparams, {"final_total": final["total"]})
     finally:
         if monitor is not None:
             monitor.close()

@@ -221,6 +221,9 @@ class ViapointTask:
     def make_sequence(self) -> DMPSequence:
         return make_sequence(self.config)
 
+    def hparams(self) -> dict:
+        return self.config.to_dict()
+
     def pi2_groups(self, sequence: DMPSequence) -> list[dict]:
         return pi2_groups(sequence, self.config)
 
