@@ -1,0 +1,450 @@
+"""Batched task-space-to-joint mapping for the WAM (Jacobian pseudo-inverse, as in the paper).
+
+For K desired grasp-site trajectories x_des (K, T, 3) with the hand orientation R_des held
+fixed, each time step t solves, for every roll-out at once,
+
+    e_p = x_des[t+1] - x(q_t),        e_o = 1/2 sum_i r_i(q_t) x r_des,i     (world frame)
+    v   = [e_p ; k_o e_o] / dt                                             (6,)
+    J+  = J^T (J J^T + lambda^2 I)^-1                                      (damped)
+    z   = k_n (q_rest - q_t) + k_l (max(0, lo + w - q_t) - max(0, q_t - (hi - w)))
+    qd_t = J+ v + (I - J+ J) z
+    q_{t+1} = clip(q_t + qd_t dt, lo, hi)
+
+i.e. joint velocities from the pseudo-inverse are integrated to positions (explicit Euler),
+with the position error fed back so nothing drifts. lambda grows smoothly near
+singularities: lambda^2 = lambda_0^2 + lambda_s^2 (1 - (s_min / eps)^2) when the smallest
+singular value s_min of J is below eps. The null-space term z keeps the redundant DOF near a
+rest posture and pushes joints away from their limits (zone width w). Accelerations are the
+(central) finite differences of the velocities. J and x come from pytorch-kinematics chains
+built from the shipped MJCF.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+import torch
+
+from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, UnreachableError
+from torchdmp.robot.model import (
+    GRASP_SITE,
+    REST_POSTURE,
+    arm_joint_limits,
+    build_arm_chain,
+    hand_orientation,
+    load_robot_model,
+)
+
+__all__ = ["JointTrajectory", "TaskSpaceMapper", "orientation_error_angle"]
+
+CONTROL_DT = 1.0 / 300.0
+#: pseudo time step of the static IK iterations (s): the null-space pull per iteration is
+#: null_gain * _SOLVE_DT of the remaining posture error.
+_SOLVE_DT = 0.05
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """Joint-space trajectories produced by :meth:`TaskSpaceMapper.map`.
+
+    Attributes:
+        q: (K, T, 7) joint positions (rad), always inside the joint limits.
+        qd: (K, T, 7) joint velocities; q[:, t+1] = q[:, t] + qd[:, t] dt.
+        qdd: (K, T, 7) joint accelerations (central differences of qd).
+        position_error: (K, T) |x_des - x(q)| of the grasp site (m).
+        orientation_error: (K, T) rotation angle between R_des and R(q) (rad).
+        clamped: (K, T) True where a joint had to be clipped to its limit at that step.
+        reachable: (K,) True where every target's wrist centre is within the arm's reach
+            and the position error never exceeds the mapper's tolerance.
+        dt: sample period (s).
+    """
+
+    q: torch.Tensor
+    qd: torch.Tensor
+    qdd: torch.Tensor
+    position_error: torch.Tensor
+    orientation_error: torch.Tensor
+    clamped: torch.Tensor
+    reachable: torch.Tensor
+    dt: float
+
+    @property
+    def max_position_error(self) -> torch.Tensor:
+        """(K,) worst grasp-site position error over the trajectory (m)."""
+        return self.position_error.amax(dim=1)
+
+    @property
+    def max_orientation_error(self) -> torch.Tensor:
+        """(K,) worst orientation error over the trajectory (rad)."""
+        return self.orientation_error.amax(dim=1)
+
+    @property
+    def clamp_count(self) -> torch.Tensor:
+        """(K,) number of steps at which a joint was clipped to its limit."""
+        return self.clamped.sum(dim=1)
+
+
+def orientation_error_angle(rot: torch.Tensor, rot_des: torch.Tensor) -> torch.Tensor:
+    """Angle (rad) of the rotation between ``rot`` (..., 3, 3) and ``rot_des`` (3, 3).
+
+    Uses |R - R_des|_F = 2 sqrt(2) sin(theta / 2), which stays finite everywhere.
+    """
+    frob = torch.linalg.matrix_norm(rot - rot_des)  # (...)
+    return 2.0 * torch.asin(torch.clamp(frob / (2.0 * np.sqrt(2.0)), 0.0, 1.0))
+
+
+def _orientation_error_vector(rot: torch.Tensor, rot_des: torch.Tensor) -> torch.Tensor:
+    """e_o = 1/2 sum_i r_i x r_des,i, world frame; (K, 3, 3) -> (K, 3)."""
+    return 0.5 * torch.linalg.cross(rot, rot_des.expand_as(rot), dim=-2).sum(dim=-1)
+
+
+def _reach_geometry() -> tuple[np.ndarray, float, np.ndarray]:
+    """Shoulder centre, maximal shoulder-to-wrist distance and wrist-to-grasp offset.
+
+    Read from the MJCF at q = 0: the shoulder is the J1/J2 intersection (body wam_link2),
+    the elbow J4's frame origin, the wrist centre the J5/J6/J7 intersection (wam_link6).
+    The offset is the grasp site in the flange's (link 7) frame.
+    """
+    m = load_robot_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    shoulder = d.xpos[m.body("wam_link2").id].copy()
+    elbow = d.xpos[m.body("wam_link4").id]
+    wrist = d.xpos[m.body("wam_link6").id]
+    reach = float(np.linalg.norm(elbow - shoulder) + np.linalg.norm(wrist - elbow))
+    link7 = m.body("wam_link7").id
+    offset = d.xmat[link7].reshape(3, 3).T @ (d.site_xpos[m.site(GRASP_SITE).id] - d.xpos[link7])
+    return shoulder, reach, offset
+
+
+class TaskSpaceMapper:
+    """Map batched grasp-site trajectories to WAM joint trajectories (see module docstring).
+
+    Args:
+        orientation: (3, 3) fixed hand orientation R_des; default
+            :func:`~torchdmp.robot.model.hand_orientation` (palm toward +y, tilted down 20°).
+        rest_posture: (7,) posture the null-space term pulls toward; default REST_POSTURE.
+        dt: sample period of the trajectories (s); the paper's controllers run at 300 Hz.
+        damping: lambda_0, the damping always present (units of J's singular values).
+        singular_damping: lambda_s, extra damping reached at a singular configuration.
+        singular_threshold: eps, singular value below which extra damping starts.
+        orientation_gain: k_o, weight of the orientation error relative to position (m/rad).
+        null_gain: k_n (1/s), pull toward the rest posture in the null space.
+        limit_zone: w (rad), distance from a limit at which the repulsion starts.
+        limit_gain: k_l (1/s), strength of the limit repulsion.
+        tolerance: largest acceptable position error (m) for a roll-out to count as reachable.
+        on_unreachable: ``"raise"`` raises :class:`UnreachableError` when a target lies
+            beyond the arm's reach or the tolerance is exceeded; ``"report"`` returns the
+            (finite, limit-respecting) best effort and marks the roll-out unreachable.
+        dtype, device: of the chain and the returned tensors.
+    """
+
+    def __init__(
+        self,
+        *,
+        orientation: np.ndarray | torch.Tensor | None = None,
+        rest_posture: np.ndarray | torch.Tensor | tuple[float, ...] | None = None,
+        dt: float = CONTROL_DT,
+        damping: float = 1e-3,
+        singular_damping: float = 0.05,
+        singular_threshold: float = 0.05,
+        orientation_gain: float = 1.0,
+        null_gain: float = 2.0,
+        limit_zone: float = 0.2,
+        limit_gain: float = 5.0,
+        tolerance: float = 1e-3,
+        on_unreachable: Literal["raise", "report"] = "raise",
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if not dt > 0.0:
+            raise InvalidArgumentError(f"dt must be > 0, got {dt}")
+        if on_unreachable not in ("raise", "report"):
+            raise InvalidArgumentError(
+                f"on_unreachable must be 'raise' or 'report', got {on_unreachable!r}"
+            )
+        for name, value in (
+            ("damping", damping),
+            ("singular_damping", singular_damping),
+            ("singular_threshold", singular_threshold),
+            ("orientation_gain", orientation_gain),
+            ("null_gain", null_gain),
+            ("limit_zone", limit_zone),
+            ("limit_gain", limit_gain),
+            ("tolerance", tolerance),
+        ):
+            if not (np.isfinite(value) and value >= 0.0):
+                raise InvalidArgumentError(f"{name} must be finite and >= 0, got {value}")
+        self.dtype, self.device = dtype, torch.device(device)
+        self.dt = float(dt)
+        self.chain = build_arm_chain(GRASP_SITE, dtype=dtype, device=device)
+        rot = hand_orientation() if orientation is None else orientation
+        self.orientation = self._as_tensor(rot, "orientation", (3, 3))
+        rt = self.orientation @ self.orientation.T
+        if not torch.allclose(rt, torch.eye(3, dtype=dtype, device=self.device), atol=1e-6) or (
+            torch.linalg.det(self.orientation) < 0
+        ):
+            raise InvalidArgumentError("orientation must be a proper rotation matrix (3, 3)")
+        lo, hi = arm_joint_limits()
+        self.lower = torch.as_tensor(lo, dtype=dtype, device=self.device)  # (7,)
+        self.upper = torch.as_tensor(hi, dtype=dtype, device=self.device)  # (7,)
+        rest = REST_POSTURE if rest_posture is None else rest_posture
+        self.rest_posture = self._as_tensor(rest, "rest_posture", (7,))
+        if ((self.rest_posture < self.lower) | (self.rest_posture > self.upper)).any():
+            raise InvalidArgumentError("rest_posture must lie inside the joint limits")
+        self.damping, self.singular_damping = float(damping), float(singular_damping)
+        self.singular_threshold = float(singular_threshold)
+        self.orientation_gain = float(orientation_gain)
+        self.null_gain, self.limit_zone, self.limit_gain = (
+            float(null_gain),
+            float(limit_zone),
+            float(limit_gain),
+        )
+        self.tolerance = float(tolerance)
+        self.on_unreachable = on_unreachable
+        shoulder, reach, offset = _reach_geometry()
+        self._shoulder = torch.as_tensor(shoulder, dtype=dtype, device=self.device)
+        self._reach = reach
+        self._tool_offset = torch.as_tensor(offset, dtype=dtype, device=self.device)
+
+    # ------------------------------------------------------------------ helpers
+    def _as_tensor(self, value: object, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        t = torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value)
+        t = t.to(dtype=self.dtype, device=self.device)
+        if tuple(t.shape) != shape:
+            raise InvalidArgumentError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+        if not torch.isfinite(t).all():
+            raise NonFiniteError(f"{name} contains NaN or inf")
+        return t
+
+    def forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Grasp-site position (..., 3) and orientation (..., 3, 3) for joints q (..., 7)."""
+        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        if q.shape[-1:] != (7,):
+            raise InvalidArgumentError(f"q must have shape (..., 7), got {tuple(q.shape)}")
+        batch = q.shape[:-1]
+        mat = self.chain.forward_kinematics(q.reshape(-1, 7)).get_matrix()  # (N, 4, 4)
+        return mat[:, :3, 3].reshape(*batch, 3), mat[:, :3, :3].reshape(*batch, 3, 3)
+
+    def jacobian(self, q: torch.Tensor) -> torch.Tensor:
+        """Geometric Jacobian (..., 6, 7) of the grasp site, [linear; angular], world frame."""
+        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        if q.shape[-1:] != (7,):
+            raise InvalidArgumentError(f"q must have shape (..., 7), got {tuple(q.shape)}")
+        batch = q.shape[:-1]
+        return self.chain.jacobian(q.reshape(-1, 7)).reshape(*batch, 6, 7)
+
+    def _step_velocity(
+        self, q: torch.Tensor, target: torch.Tensor, dt: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint velocity that reaches ``target`` in ``dt``; q (K, 7), target (K, 3) ->
+        (qd (K, 7), |e_p| (K,)). The null-space terms are velocities (gains in 1/s)."""
+        jac, pose = self.chain.jacobian_tensor(q, ret_eef_pose=True)  # (K, 6, 7), (K, 4, 4)
+        e_p = target - pose[:, :3, 3]  # (K, 3)
+        e_o = _orientation_error_vector(pose[:, :3, :3], self.orientation)  # (K, 3)
+        v = torch.cat([e_p, self.orientation_gain * e_o], dim=-1) / dt  # (K, 6)
+        jjt = jac @ jac.transpose(1, 2)  # (K, 6, 6)
+        s_min2 = torch.linalg.eigvalsh(jjt)[:, 0].clamp_min(0.0)  # (K,) smallest sigma^2
+        ratio2 = (s_min2 / self.singular_threshold**2).clamp(max=1.0)
+        lam2 = self.damping**2 + self.singular_damping**2 * (1.0 - ratio2)  # (K,)
+        eye = torch.eye(6, dtype=q.dtype, device=q.device)
+        a = jjt + lam2[:, None, None] * eye  # (K, 6, 6)
+        z = self.null_gain * (self.rest_posture - q)
+        z = z + self.limit_gain * (
+            (self.lower + self.limit_zone - q).clamp_min(0.0)
+            - (q - (self.upper - self.limit_zone)).clamp_min(0.0)
+        )  # (K, 7)
+        rhs = torch.stack([v, (jac @ z.unsqueeze(-1)).squeeze(-1)], dim=-1)  # (K, 6, 2)
+        sol = torch.linalg.solve(a, rhs)  # (K, 6, 2)
+        jt_sol = jac.transpose(1, 2) @ sol  # (K, 7, 2)
+        qd = jt_sol[..., 0] + z - jt_sol[..., 1]  # J+ v + (I - J+ J) z
+        return qd, e_p.norm(dim=-1)
+
+    def _clip(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        clipped = torch.minimum(torch.maximum(q, self.lower), self.upper)
+        return clipped, (clipped != q).any(dim=-1)
+
+    def _check_positions(self, positions: object) -> torch.Tensor:
+        return torch.as_tensor(positions).to(dtype=self.dtype, device=self.device)
+
+    def _check_reach(self, targets: torch.Tensor) -> torch.Tensor:
+        """(..., 3) targets -> (...) bool: wrist centre within the arm's reach."""
+        wrist = targets - self.orientation @ self._tool_offset  # (..., 3)
+        return (wrist - self._shoulder).norm(dim=-1) <= self._reach - 1e-6
+
+    # ------------------------------------------------------------------ public API
+    def solve_pose(
+        self,
+        position: torch.Tensor | np.ndarray,
+        q_guess: torch.Tensor | np.ndarray | None = None,
+        *,
+        iterations: int = 300,
+        tol: float = 1e-6,
+        max_step: float = 0.02,
+    ) -> torch.Tensor:
+        """Static IK: joints that put the grasp site at ``position`` with R_des.
+
+        Iterates q <- clip(q + qd dt) with the step of the module docstring (dt = 0.05), aiming
+        each iteration at most ``max_step`` (m) further along the straight line to the
+        target, so the posture follows a path instead of jumping into a joint limit.
+
+        Args:
+            position: (K, 3) or (3,) target grasp-site positions.
+            q_guess: (K, 7) or (7,) start; default the rest posture.
+            iterations: maximal number of iterations.
+            tol: stop once every position error is below this (m).
+            max_step: largest Cartesian step per iteration (m).
+
+        Returns:
+            (K, 7) joint positions (or (7,) for a (3,) input), inside the limits.
+
+        Raises:
+            InvalidArgumentError, NonFiniteError: bad shapes or values.
+            UnreachableError: (``on_unreachable="raise"``) a target beyond reach or not
+                reached within ``self.tolerance``.
+        """
+        x = self._check_positions(position)
+        single = x.ndim == 1
+        if single:
+            x = x.unsqueeze(0)
+        if x.ndim != 2 or x.shape[-1] != 3:
+            raise InvalidArgumentError(
+                "position must have shape (K, 3) or (3,), "
+                f"got {tuple(torch.as_tensor(position).shape)}"
+            )
+        if not torch.isfinite(x).all():
+            raise NonFiniteError("position contains NaN or inf")
+        k = x.shape[0]
+        q = self._initial_guess(q_guess, k, "q_guess")
+        reach_ok = self._check_reach(x)
+        if self.on_unreachable == "raise" and not reach_ok.all():
+            bad = int(torch.nonzero(~reach_ok)[0, 0])
+            raise UnreachableError(
+                f"position[{bad}] = {x[bad].tolist()} is beyond the WAM's reach with the fixed "
+                f"hand orientation (wrist centre more than {self._reach:.3f} m from the shoulder)"
+            )
+        for _ in range(iterations):
+            pos, _ = self.forward(q)
+            gap = x - pos  # (K, 3)
+            dist = gap.norm(dim=-1, keepdim=True)  # (K, 1)
+            if bool((dist < tol).all()):
+                break
+            # move along the straight line toward the target, at most max_step per iteration
+            target = pos + gap * torch.clamp(max_step / dist.clamp_min(1e-12), max=1.0)
+            qd, _ = self._step_velocity(q, target, _SOLVE_DT)
+            q, _ = self._clip(q + qd * _SOLVE_DT)
+        pos, _ = self.forward(q)
+        err = (pos - x).norm(dim=-1)
+        if self.on_unreachable == "raise" and bool((err > self.tolerance).any()):
+            bad = int(torch.argmax(err))
+            raise UnreachableError(
+                f"position[{bad}] = {x[bad].tolist()} not reached within the joint limits: "
+                f"error {float(err[bad]):.4f} m > tolerance {self.tolerance} m"
+            )
+        return q[0] if single else q
+
+    def _initial_guess(self, q_guess: object, k: int, name: str) -> torch.Tensor:
+        if q_guess is None:
+            return self.rest_posture.expand(k, 7).clone()
+        q = torch.as_tensor(q_guess).to(dtype=self.dtype, device=self.device)
+        if q.ndim == 1:
+            q = q.unsqueeze(0)
+        if q.ndim != 2 or q.shape[-1] != 7 or q.shape[0] not in (1, k):
+            raise InvalidArgumentError(
+                f"{name} must have shape ({k}, 7) or (7,), "
+                f"got {tuple(torch.as_tensor(q_guess).shape)}"
+            )
+        if not torch.isfinite(q).all():
+            raise NonFiniteError(f"{name} contains NaN or inf")
+        if ((q < self.lower - 1e-9) | (q > self.upper + 1e-9)).any():
+            raise InvalidArgumentError(
+                f"{name} must lie inside the joint limits lower={self.lower.tolist()}, "
+                f"upper={self.upper.tolist()}"
+            )
+        return q.expand(k, 7).clone()
+
+    def map(
+        self,
+        positions: torch.Tensor | np.ndarray,
+        q0: torch.Tensor | np.ndarray | None = None,
+    ) -> JointTrajectory:
+        """Map K grasp-site trajectories to joint trajectories.
+
+        Args:
+            positions: (K, T, 3) desired grasp-site positions sampled every ``dt`` (T >= 2).
+            q0: (K, 7) or (7,) joints at t = 0. They are refined by :meth:`solve_pose` so
+                that x(q0) = positions[:, 0]; default: solved from the rest posture.
+
+        Returns:
+            A :class:`JointTrajectory` (q, qd, qdd of shape (K, T, 7) and error reports).
+
+        Raises:
+            InvalidArgumentError: wrong shape or dtype of an argument.
+            NonFiniteError: NaN or inf in ``positions`` or ``q0``.
+            UnreachableError: with ``on_unreachable="raise"``, a target beyond the arm's
+                reach (named by roll-out and step) or a tracking error above ``tolerance``.
+        """
+        x = self._check_positions(positions)
+        if x.ndim != 3 or x.shape[-1] != 3 or x.shape[1] < 2 or x.shape[0] < 1:
+            raise InvalidArgumentError(
+                f"positions must have shape (K, T, 3) with K >= 1 and T >= 2, "
+                f"got {tuple(torch.as_tensor(positions).shape)}"
+            )
+        if not torch.isfinite(x).all():
+            raise NonFiniteError("positions contains NaN or inf")
+        k, n_steps, _ = x.shape
+        reach_ok = self._check_reach(x)  # (K, T)
+        if self.on_unreachable == "raise" and not reach_ok.all():
+            kk, tt = (int(i) for i in torch.nonzero(~reach_ok)[0])
+            raise UnreachableError(
+                f"positions[{kk}, {tt}] = {x[kk, tt].tolist()} is beyond the WAM's reach with "
+                f"the fixed hand orientation (wrist centre more than {self._reach:.3f} m from "
+                "the shoulder)"
+            )
+        q_start = self._initial_guess(q0, k, "q0")
+        mode, self.on_unreachable = self.on_unreachable, "report"
+        try:
+            q_start = self.solve_pose(x[:, 0], q_start, iterations=50)
+        finally:
+            self.on_unreachable = mode
+        # constant-velocity extrapolation gives the last sample a target
+        targets = torch.cat([x[:, 1:], 2.0 * x[:, -1:] - x[:, -2:-1]], dim=1)  # (K, T, 3)
+        qs = [q_start]
+        clamped = [torch.zeros(k, dtype=torch.bool, device=self.device)]
+        inv_dt = 1.0 / self.dt
+        q = q_start
+        for t in range(n_steps):
+            qd, _ = self._step_velocity(q, targets[:, t], self.dt)
+            q, hit = self._clip(q + qd * self.dt)
+            qs.append(q)
+            clamped.append(hit)
+        q_all = torch.stack(qs, dim=1)  # (K, T + 1, 7)
+        qd_all = (q_all[:, 1:] - q_all[:, :-1]) * inv_dt  # (K, T, 7), after clipping
+        qdd_all = torch.gradient(qd_all, spacing=self.dt, dim=1)[0]  # (K, T, 7)
+        q_out = q_all[:, :-1]  # (K, T, 7)
+        pos, rot = self.forward(q_out)
+        pos_err = (pos - x).norm(dim=-1)  # (K, T)
+        rot_err = orientation_error_angle(rot, self.orientation)  # (K, T)
+        clamped_t = torch.stack(clamped[:-1], dim=1)  # (K, T)
+        reachable = reach_ok.all(dim=1) & (pos_err.amax(dim=1) <= self.tolerance)
+        if self.on_unreachable == "raise" and not bool(reachable.all()):
+            bad = int(torch.nonzero(~reachable)[0, 0])
+            tt = int(torch.argmax(pos_err[bad]))
+            raise UnreachableError(
+                f"roll-out {bad}: position error {float(pos_err[bad, tt]):.4f} m at step {tt} "
+                f"exceeds tolerance {self.tolerance} m (target {x[bad, tt].tolist()} not "
+                "reachable inside the joint limits with the fixed orientation)"
+            )
+        return JointTrajectory(
+            q=q_out,
+            qd=qd_all,
+            qdd=qdd_all,
+            position_error=pos_err,
+            orientation_error=rot_err,
+            clamped=clamped_t,
+            reachable=reachable,
+            dt=self.dt,
+        )

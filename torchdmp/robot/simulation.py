@@ -1,0 +1,422 @@
+"""Execution of batched WAM + BH280 joint trajectories in MuJoCo.
+
+Control (as in the paper's appendix, references updated at 300 Hz):
+
+    tau = tau_ff(q_d, qd_d, qdd_d) + Kp (q_d - q) + Kd (qd_d - qd)
+
+tau_ff is MuJoCo's inverse dynamics (``mj_inverse``, recursive Newton-Euler on the rigid
+model with the hand in its commanded posture, contacts off), computed once per roll-out
+before the simulation. Kp, Kd are Barrett's shipped joint gains. The PD term is realised by
+MuJoCo position (Kp) and velocity (Kd) actuators, so it acts at the physics rate (1200 Hz)
+on references that are held constant over each 1/300 s control period; tau_ff goes to a
+motor actuator. The hand has position servos on spread and the three proximal flexions.
+Because every control input is known in advance, all K roll-outs run open loop in
+``mujoco.rollout`` threads (one MjData per thread), deterministically: each starts from the
+same settled scene with a zero warm start.
+
+Divergence (non-finite state, speeds above ``max_speed`` or MuJoCo's automatic reset after
+an unstable step) is flagged per roll-out; samples after it repeat the last valid sample,
+so no NaN ever reaches the caller.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+import torch
+
+from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
+from torchdmp.robot.model import (
+    ARM_JOINTS,
+    HAND_ACTUATORS,
+    HAND_OPEN,
+    REST_POSTURE,
+    load_scene_model,
+)
+
+__all__ = ["ExecutionResult", "MujocoExecutor"]
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_CTRL_SPEC = mujoco.mjtState.mjSTATE_CTRL
+_FINGER_SENSORS = ("touch_f1", "touch_f2", "touch_f3")
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """Executed roll-outs, sampled at the control rate (index t <-> time t * control_dt).
+
+    Attributes:
+        time: (T,) sample times (s).
+        qpos: (K, T, nq) full MuJoCo qpos (arm, hand, object free joint), for rendering.
+        arm_q, arm_qd: (K, T, 7) executed arm joint positions (rad) and velocities.
+        arm_torque: (K, T, 7) total actuator torque on each arm joint (N m).
+        hand_q: (K, T, 4) executed spread and F1..F3 proximal angles (rad).
+        grasp_pos: (K, T, 3) grasp-site position: the executed end-effector path (m).
+        object_pos: (K, T, 3) cylinder centre (m); object_quat: (K, T, 4) (w, x, y, z).
+        object_bottom_z: (K, T) height of the cylinder's lowest point (m).
+        finger_contact: (K, T, 3) F1, F2, F3 (proximal or distal link) touch the cylinder.
+        finger_force: (K, T, 3) norm of each finger's net contact force on it (N).
+        palm_contact: (K, T) the palm touches the cylinder.
+        object_in_hand: (K, T) the cylinder is held: F3 and at least one of F1, F2 touch it
+            from opposite sides.
+        object_supported: (K, T) the cylinder touches the cupboard (a shelf or panel).
+        diverged: (K,) the simulation became unstable; diverged_step: (K,) first affected
+            sample (-1 if none). Samples from there on repeat the last valid one.
+    """
+
+    time: torch.Tensor
+    qpos: torch.Tensor
+    arm_q: torch.Tensor
+    arm_qd: torch.Tensor
+    arm_torque: torch.Tensor
+    hand_q: torch.Tensor
+    grasp_pos: torch.Tensor
+    object_pos: torch.Tensor
+    object_quat: torch.Tensor
+    object_bottom_z: torch.Tensor
+    finger_contact: torch.Tensor
+    finger_force: torch.Tensor
+    palm_contact: torch.Tensor
+    object_in_hand: torch.Tensor
+    object_supported: torch.Tensor
+    diverged: torch.Tensor
+    diverged_step: torch.Tensor
+
+
+def _cylinder_bottom_z(pos: np.ndarray, quat: np.ndarray, radius: float, half: float) -> np.ndarray:
+    """Lowest point of a cylinder: z_c - h |a_z| - r sqrt(1 - a_z^2), a = its axis."""
+    x, y = quat[..., 1], quat[..., 2]
+    a_z = np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)  # z component of the rotated z axis
+    return pos[..., 2] - half * np.abs(a_z) - radius * np.sqrt(1.0 - a_z * a_z)
+
+
+class MujocoExecutor:
+    """Run K joint-space trajectories plus hand commands in the cupboard scene.
+
+    Args:
+        control_dt: period of the reference updates (s), 1/300 as in the paper.
+        nthread: worker threads for ``mujoco.rollout`` (default: number of CPUs).
+        kp, kd: (7,) arm PD gains; default Barrett's shipped gains (from the MJCF).
+        feedforward: add inverse-dynamics torques (off: PD only, for comparison).
+        max_speed: joint speed (rad/s or m/s) above which a roll-out counts as diverged.
+    """
+
+    def __init__(
+        self,
+        *,
+        control_dt: float = 1.0 / 300.0,
+        nthread: int | None = None,
+        kp: np.ndarray | None = None,
+        kd: np.ndarray | None = None,
+        feedforward: bool = True,
+        max_speed: float = 100.0,
+    ) -> None:
+        self.model = load_scene_model()
+        m = self.model
+        ratio = control_dt / m.opt.timestep
+        self.substeps = round(ratio)
+        if self.substeps < 1 or abs(ratio - self.substeps) > 1e-6:
+            raise InvalidArgumentError(
+                f"control_dt must be a positive multiple of the physics timestep "
+                f"{m.opt.timestep}, got {control_dt}"
+            )
+        self.control_dt = float(control_dt)
+        self.feedforward = bool(feedforward)
+        self.max_speed = float(max_speed)
+        self._arm_qpos = np.array([m.joint(j).qposadr[0] for j in ARM_JOINTS])
+        self._arm_dof = np.array([m.joint(j).dofadr[0] for j in ARM_JOINTS])
+        act = {m.actuator(i).name: i for i in range(m.nu)}
+        self._ff = np.array([act[f"wam_ff_j{i}"] for i in range(1, 8)])
+        self._kp = np.array([act[f"wam_kp_j{i}"] for i in range(1, 8)])
+        self._kv = np.array([act[f"wam_kv_j{i}"] for i in range(1, 8)])
+        self._hand = np.array([act[name] for name in HAND_ACTUATORS])
+        if kp is not None:
+            self._set_gains(self._kp, kp, "kp", position=True)
+        if kd is not None:
+            self._set_gains(self._kv, kd, "kd", position=False)
+        self.hand_range = m.actuator_ctrlrange[self._hand].copy()  # (4, 2)
+        self.arm_range = np.array([m.joint(j).range for j in ARM_JOINTS])  # (7, 2)
+        self._hand_joint_qpos = {
+            name: m.joint(name).qposadr[0]
+            for name in (
+                "bh_f1_spread",
+                "bh_f2_spread",
+                "bh_f1_prox",
+                "bh_f2_prox",
+                "bh_f3_prox",
+                "bh_f1_dist",
+                "bh_f2_dist",
+                "bh_f3_dist",
+            )
+        }
+        self._object_qpos = m.joint("object_free").qposadr[0]
+        self._object_dof = m.joint("object_free").dofadr[0]
+        geom = m.geom("object_geom")
+        self._cyl_radius, self._cyl_half = float(geom.size[0]), float(geom.size[1])
+        self._sensor = {
+            m.sensor(i).name: (m.sensor_adr[i], m.sensor_dim[i]) for i in range(m.nsensor)
+        }
+        self.nthread = max(1, int(nthread if nthread is not None else (os.cpu_count() or 1)))
+        self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._id_model = copy.deepcopy(m)
+        self._id_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+        self._id_data = mujoco.MjData(self._id_model)
+        self._runner = mujoco.rollout.Rollout(nthread=self.nthread)
+        self._nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
+        self._object_rest = self._settle_object()
+
+    # ------------------------------------------------------------------ setup helpers
+    def _set_gains(self, ids: np.ndarray, gains: object, name: str, *, position: bool) -> None:
+        g = np.asarray(gains, dtype=float)
+        if g.shape != (7,) or not np.all(np.isfinite(g)) or np.any(g < 0):
+            raise InvalidArgumentError(f"{name} must be 7 finite non-negative gains, got {g!r}")
+        self.model.actuator_gainprm[ids, 0] = g
+        if position:
+            self.model.actuator_biasprm[ids, 1] = -g
+        else:
+            self.model.actuator_biasprm[ids, 2] = -g
+
+    def _hand_joint_values(self, hand: np.ndarray) -> dict[int, np.ndarray]:
+        """Map (..., 4) hand commands to the (..., ) values of the 8 hand joints' qpos slots."""
+        h = self._hand_joint_qpos
+        return {
+            h["bh_f1_spread"]: hand[..., 0],
+            h["bh_f2_spread"]: hand[..., 0],
+            h["bh_f1_prox"]: hand[..., 1],
+            h["bh_f2_prox"]: hand[..., 2],
+            h["bh_f3_prox"]: hand[..., 3],
+            h["bh_f1_dist"]: hand[..., 1] / 3.0,
+            h["bh_f2_dist"]: hand[..., 2] / 3.0,
+            h["bh_f3_dist"]: hand[..., 3] / 3.0,
+        }
+
+    def _settle_object(self) -> np.ndarray:
+        """Let the cylinder come to rest on its shelf with the arm held at the rest posture."""
+        m = self.model
+        d = mujoco.MjData(m)
+        q = np.asarray(REST_POSTURE)[None, None]  # (1, 1, 7)
+        hand = np.asarray(HAND_OPEN)[None, None]  # (1, 1, 4)
+        ctrl = self._controls(q, np.zeros_like(q), np.zeros_like(q), hand)[0, 0]  # (nu,)
+        self._set_qpos(d, q[0, 0], hand[0, 0])
+        d.ctrl[:] = ctrl
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, nstep=int(0.5 / m.opt.timestep))
+        return d.qpos[self._object_qpos : self._object_qpos + 7].copy()
+
+    def _set_qpos(self, d: mujoco.MjData, q: np.ndarray, hand: np.ndarray) -> None:
+        d.qpos[self._arm_qpos] = q
+        for adr, value in self._hand_joint_values(hand).items():
+            d.qpos[adr] = value
+
+    # ------------------------------------------------------------------ control
+    def feedforward_torques(
+        self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, hand: np.ndarray
+    ) -> np.ndarray:
+        """Inverse-dynamics torques (K, T, 7) along the reference (contacts and limits off)."""
+        m, d = self._id_model, self._id_data
+        k, n, _ = q.shape
+        tau = np.zeros((k, n, 7))
+        hand_vals = self._hand_joint_values(hand)
+        hand_adr = np.array(list(hand_vals))
+        hand_q = np.stack([hand_vals[a] for a in hand_adr], axis=-1)  # (K, T, 8)
+        d.qpos[:] = m.qpos0
+        d.qvel[:] = 0.0
+        d.qacc[:] = 0.0
+        for i in range(k):
+            for t in range(n):
+                d.qpos[self._arm_qpos] = q[i, t]
+                d.qpos[hand_adr] = hand_q[i, t]
+                d.qvel[self._arm_dof] = qd[i, t]
+                d.qacc[self._arm_dof] = qdd[i, t]
+                mujoco.mj_inverse(m, d)
+                tau[i, t] = d.qfrc_inverse[self._arm_dof]
+        return tau
+
+    def _controls(
+        self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, hand: np.ndarray
+    ) -> np.ndarray:
+        """Control vectors (K, T, nu) for the 300 Hz reference samples."""
+        k, n, _ = q.shape
+        ctrl = np.zeros((k, n, self.model.nu))
+        if self.feedforward:
+            ctrl[..., self._ff] = self.feedforward_torques(q, qd, qdd, hand)
+        ctrl[..., self._kp] = q
+        ctrl[..., self._kv] = qd
+        ctrl[..., self._hand] = hand
+        return ctrl
+
+    # ------------------------------------------------------------------ validation
+    def _validate(self, q: object, qd: object, qdd: object, hand: object) -> tuple[np.ndarray, ...]:
+        arrays = []
+        for name, value in (("q", q), ("qd", qd), ("qdd", qdd), ("hand", hand)):
+            a = value.detach().cpu().numpy() if torch.is_tensor(value) else np.asarray(value)
+            if not np.issubdtype(a.dtype, np.number):
+                raise InvalidArgumentError(f"{name} must be numeric, got dtype {a.dtype}")
+            arrays.append(np.ascontiguousarray(a, dtype=np.float64))
+        q_, qd_, qdd_, hand_ = arrays
+        if q_.ndim != 3 or q_.shape[-1] != 7 or q_.shape[0] < 1 or q_.shape[1] < 1:
+            raise InvalidArgumentError(f"q must have shape (K, T, 7), got {q_.shape}")
+        k, n, _ = q_.shape
+        for name, a, dim in (("qd", qd_, 7), ("qdd", qdd_, 7), ("hand", hand_, 4)):
+            if a.shape != (k, n, dim):
+                raise InvalidArgumentError(
+                    f"{name} must have shape ({k}, {n}, {dim}), got {a.shape}"
+                )
+        for name, a in (("q", q_), ("qd", qd_), ("qdd", qdd_), ("hand", hand_)):
+            if not np.all(np.isfinite(a)):
+                raise NonFiniteError(f"{name} contains NaN or inf")
+        lo, hi = self.arm_range[:, 0], self.arm_range[:, 1]
+        if np.any(q_ < lo - 1e-9) or np.any(q_ > hi + 1e-9):
+            raise InvalidArgumentError(
+                f"q leaves the joint limits lower={lo.tolist()}, upper={hi.tolist()}"
+            )
+        hlo, hhi = self.hand_range[:, 0], self.hand_range[:, 1]
+        if np.any(hand_ < hlo - 1e-9) or np.any(hand_ > hhi + 1e-9):
+            raise InvalidArgumentError(
+                "hand commands (spread, f1, f2, f3) must lie in "
+                f"lower={hlo.tolist()}, upper={hhi.tolist()} (rad)"
+            )
+        return q_, qd_, qdd_, hand_
+
+    def initial_states(
+        self, q0: np.ndarray, hand0: np.ndarray, object_qpos: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Full-physics initial states (K, nstate): arm at q0 (K, 7), hand at hand0 (K, 4),
+        at rest, the cylinder at ``object_qpos`` (7,) (default: settled on the centre shelf)."""
+        m, d = self.model, self._datas[0]
+        obj = self._object_rest if object_qpos is None else np.asarray(object_qpos, dtype=float)
+        if obj.shape != (7,) or not np.all(np.isfinite(obj)):
+            raise InvalidArgumentError(
+                f"object_qpos must be 7 finite values (pos, quat), got {obj!r}"
+            )
+        states = np.zeros((q0.shape[0], self._nstate))
+        for i in range(q0.shape[0]):
+            mujoco.mj_resetData(m, d)
+            self._set_qpos(d, q0[i], hand0[i])
+            d.qpos[self._object_qpos : self._object_qpos + 7] = obj
+            mujoco.mj_getState(m, d, states[i], _STATE_SPEC)
+        return states
+
+    # ------------------------------------------------------------------ execution
+    def execute(
+        self,
+        q: torch.Tensor | np.ndarray,
+        qd: torch.Tensor | np.ndarray,
+        qdd: torch.Tensor | np.ndarray,
+        hand: torch.Tensor | np.ndarray,
+        *,
+        object_qpos: np.ndarray | None = None,
+    ) -> ExecutionResult:
+        """Simulate K roll-outs.
+
+        Args:
+            q, qd, qdd: (K, T, 7) arm references (rad, rad/s, rad/s^2) at ``control_dt``;
+                the robot starts at rest at q[:, 0].
+            hand: (K, T, 4) hand commands (spread, F1, F2, F3 proximal flexion; rad).
+            object_qpos: (7,) initial cylinder pose (position, quaternion w x y z);
+                default: at rest on the centre shelf.
+
+        Returns:
+            :class:`ExecutionResult`, float64 tensors.
+
+        Raises:
+            InvalidArgumentError: wrong shapes, references outside the joint or hand limits.
+            NonFiniteError: NaN or inf in an input.
+        """
+        q_, qd_, qdd_, hand_ = self._validate(q, qd, qdd, hand)
+        k, n, _ = q_.shape
+        m, s = self.model, self.substeps
+        ctrl = np.repeat(self._controls(q_, qd_, qdd_, hand_), s, axis=1)  # (K, T*s, nu)
+        init = self.initial_states(q_[:, 0], hand_[:, 0], object_qpos)  # (K, nstate)
+        state, sens = self._runner.rollout(
+            [m] * k,
+            self._datas,
+            init,
+            ctrl,
+            control_spec=_CTRL_SPEC,
+            nstep=n * s,
+            initial_warmstart=np.zeros((k, m.nv)),
+        )  # (K, T*s, nstate), (K, T*s, nsensordata)
+        return self._collect(init, state, sens, n)
+
+    def _collect(
+        self, init: np.ndarray, state: np.ndarray, sens: np.ndarray, n: int
+    ) -> ExecutionResult:
+        m, s = self.model, self.substeps
+        k = init.shape[0]
+        nq, nv = m.nq, m.nv
+        # physics step i ends at time (i + 1) h; an automatic reset breaks this.
+        h = m.opt.timestep
+        expected = init[:, :1] + h * np.arange(1, n * s + 1)[None]  # (K, T*s)
+        bad = np.abs(state[..., 0] - expected) > 0.5 * h
+        bad |= ~np.all(np.isfinite(state), axis=-1) | ~np.all(np.isfinite(sens), axis=-1)
+        bad |= np.any(np.abs(state[..., 1 + nq : 1 + nq + nv]) > self.max_speed, axis=-1)
+        diverged = bad.any(axis=1)
+        first_bad = np.where(diverged, np.argmax(bad, axis=1), -1)
+        # sample t: sensors of step t*s (pre-step), qpos after step t*s - 1 (t >= 1)
+        idx = np.arange(n) * s  # (T,)
+        sens_t = sens[:, idx]  # (K, T, nsens)
+        qpos_t = np.concatenate(
+            [init[:, None, 1 : 1 + nq], state[:, idx[1:] - 1, 1 : 1 + nq]], axis=1
+        )  # (K, T, nq)
+        step_t = np.full(k, -1)
+        for i in np.nonzero(diverged)[0]:
+            t_bad = int(np.ceil((first_bad[i] + 1) / s))
+            t_bad = max(1, min(t_bad, n))
+            step_t[i] = t_bad
+            if t_bad < n:
+                sens_t[i, t_bad:] = sens_t[i, t_bad - 1]
+                qpos_t[i, t_bad:] = qpos_t[i, t_bad - 1]
+        sens_t = np.nan_to_num(sens_t)
+        qpos_t = np.nan_to_num(qpos_t)
+
+        def get(name: str) -> np.ndarray:
+            adr, dim = self._sensor[name]
+            return sens_t[..., adr : adr + dim]
+
+        def stack(names: list[str]) -> np.ndarray:
+            return np.concatenate([get(nm) for nm in names], axis=-1)
+
+        finger = np.stack([get(nm) for nm in _FINGER_SENSORS], axis=-2)  # (K, T, 3, 4)
+        contact = finger[..., 0] > 0.5  # (K, T, 3)
+        force = np.linalg.norm(finger[..., 1:], axis=-1)  # (K, T, 3)
+        obj_pos, obj_quat = get("object_pos"), get("object_quat")
+        tt = lambda a: torch.as_tensor(np.ascontiguousarray(a))  # noqa: E731
+        return ExecutionResult(
+            time=tt(np.arange(n) * self.control_dt),
+            qpos=tt(qpos_t),
+            arm_q=tt(stack([f"q_j{i}" for i in range(1, 8)])),
+            arm_qd=tt(stack([f"qd_j{i}" for i in range(1, 8)])),
+            arm_torque=tt(stack([f"tau_j{i}" for i in range(1, 8)])),
+            hand_q=tt(stack(["hand_spread", "hand_f1", "hand_f2", "hand_f3"])),
+            grasp_pos=tt(get("grasp_pos")),
+            object_pos=tt(obj_pos),
+            object_quat=tt(obj_quat),
+            object_bottom_z=tt(
+                _cylinder_bottom_z(obj_pos, obj_quat, self._cyl_radius, self._cyl_half)
+            ),
+            finger_contact=tt(contact),
+            finger_force=tt(force),
+            palm_contact=tt(get("touch_palm")[..., 0] > 0.5),
+            object_in_hand=tt(contact[..., 2] & (contact[..., 0] | contact[..., 1])),
+            object_supported=tt(get("object_cupboard")[..., 0] > 0.5),
+            diverged=tt(diverged),
+            diverged_step=tt(step_t),
+        )
+
+    def close(self) -> None:
+        """Release the rollout thread pool."""
+        runner, self._runner = getattr(self, "_runner", None), None
+        if runner is not None:
+            runner.close()
+
+    def __enter__(self) -> MujocoExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
