@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import pytorch_kinematics as pk
 import torch
-from torchdmp.assets import MODEL_FILES, model_path
 
+from torchdmp.assets import MODEL_FILES, model_path
 from torchdmp.robot.model import (
     ARM_JOINTS,
     FLANGE_SITE,
