@@ -23,7 +23,14 @@ from torchdmp.exceptions import NonFiniteError
 
 
 class LearningTask(Protocol):
-    """What the runner needs from a task."""
+    """What the runner needs from a task.
+
+    A task whose roll-outs cost about the same for one as for K + 1 (a simulator) sets
+    ``evaluate_in_batch = True`` and implements :meth:`rollout_costs_with_evaluation`: the
+    noise-free policy is then evaluated as the last member of each exploration batch.
+    """
+
+    evaluate_in_batch: bool
 
     def make_sequence(self) -> DMPSequence:
         """The initial policy."""
@@ -33,6 +40,12 @@ class LearningTask(Protocol):
 
     def rollout_costs(self, sequence: DMPSequence) -> tuple[Any, torch.Tensor | None]:
         """Roll out the (noisy, batched) sequence: immediate (K, D, T) and terminal costs."""
+
+    def rollout_costs_with_evaluation(
+        self, sequence: DMPSequence
+    ) -> tuple[Any, torch.Tensor | None, dict[str, float]]:
+        """Like :meth:`rollout_costs` for a batch of K + 1 whose last member is the
+        noise-free policy: costs of the first K, and the evaluation metrics of the last."""
 
     def evaluate(self, sequence: DMPSequence) -> dict[str, float]:
         """Noise-free evaluation metrics, including ``"total"``."""
@@ -97,7 +110,8 @@ def run_session(
         eliteness=spec.eliteness,
         seed=spec.seed,
     )
-    history: list[dict[str, float]]
+    in_batch = bool(getattr(task, "evaluate_in_batch", False))
+    history: list[dict[str, float]] = []
     if ckpt_path.exists():
         ckpt = torch_load(ckpt_path)
         if ckpt["spec"] != asdict(spec):
@@ -108,10 +122,8 @@ def run_session(
         sequence.load_state_dict(ckpt["sequence"])
         opt.load_state_dict(ckpt["optimizer"])
         history = ckpt["history"]
-    else:
-        history = [task.evaluate(sequence)]
     resumed_from = opt.updates
-    if resumed_from >= spec.n_updates:
+    if resumed_from >= spec.n_updates and len(history) == spec.n_updates + 1:
         return SessionResult(spec, history, sequence, resumed_from)
 
     monitor = None
@@ -119,15 +131,27 @@ def run_session(
         from torchdmp.monitor import TensorBoardMonitor
 
         monitor = TensorBoardMonitor(tensorboard_dir, purge_step=resumed_from or None)
-        if resumed_from == 0:
-            _log_eval(monitor, 0, history[0])
+
+    def record(metrics: dict[str, float]) -> None:
+        # history[u] is the noise-free evaluation of the policy after u updates
+        if monitor is not None:
+            _log_eval(monitor, len(history), metrics)
+        history.append(metrics)
+
     try:
+        if not in_batch and not history:
+            record(task.evaluate(sequence))
         done_here = 0
         while opt.updates < spec.n_updates:
             result = None
             for attempt in range(max_retries):
-                with opt.explore():
-                    immediate, terminal = task.rollout_costs(sequence)
+                with opt.explore(include_mean=in_batch):
+                    if in_batch:
+                        immediate, terminal, metrics = task.rollout_costs_with_evaluation(sequence)
+                    else:
+                        immediate, terminal = task.rollout_costs(sequence)
+                if in_batch and len(history) == opt.updates:
+                    record(metrics)
                 try:
                     result = opt.step(immediate, terminal)
                     break
@@ -136,14 +160,16 @@ def run_session(
                         raise
             assert result is not None
             u = opt.updates
-            metrics = task.evaluate(sequence)
-            history.append(metrics)
+            if not in_batch:
+                record(task.evaluate(sequence))
             if monitor is not None:
-                monitor.log_update(u, result, opt, metrics)
+                monitor.log_update(u, result, opt)
                 if figure_every and (u % figure_every == 0 or u == spec.n_updates):
                     fig = task.figure(sequence, f"{spec.strategy}, seed {spec.seed}, update {u}")
                     if fig is not None:
                         monitor.log_figure("policy", fig, u)
+            if in_batch and u == spec.n_updates:
+                record(task.evaluate(sequence))
             atomic_torch_save(
                 ckpt_path,
                 {
@@ -160,10 +186,11 @@ def run_session(
                 if monitor is not None:
                     monitor.flush()
                 os.kill(os.getpid(), signal.SIGKILL)
+        if in_batch and len(history) == spec.n_updates:  # resumed after the last step
+            record(task.evaluate(sequence))
         if monitor is not None:
-            final = history[-1]
             hparams = {**getattr(task, "hparams", dict)(), **asdict(spec)}
-            monitor.log_hparams(hparams, {"final_total": final["total"]})
+            monitor.log_hparams(hparams, {"final_total": history[-1]["total"]})
     finally:
         if monitor is not None:
             monitor.close()

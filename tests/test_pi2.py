@@ -235,3 +235,16 @@ def test_misuse_raises_clear_errors() -> None:
         opt.step(torch.zeros(4, dmp.n_samples))
     with pytest.raises(InvalidArgumentError, match="pi2"):
         opt.load_state_dict({"state": {}, "param_groups": []})
+
+
+def test_explore_can_include_the_noise_free_policy() -> None:
+    dmp = DMP(2, 3, start=[0.0, 0.0], goal=[1.0, 1.0], dtype=F64)
+    opt = PI2(dmp.pi2_groups(1.0, 0.1), n_rollouts=4, seed=0)
+    mean_theta, mean_goal = dmp.theta.detach().clone(), dmp.goal.detach().clone()
+    with opt.explore(include_mean=True) as noise:
+        assert dmp.theta.shape == (5, 2, 3) and noise[0].shape == (4, 2, 3)
+        assert torch.equal(dmp.theta[4], mean_theta) and torch.equal(dmp.goal[4], mean_goal)
+        torch.testing.assert_close(dmp.theta[:4], mean_theta + noise[0], rtol=0, atol=0)
+        out = dmp()
+    opt.step(out.velocities[:4].pow(2).sum(-1))
+    assert opt.updates == 1

@@ -249,11 +249,18 @@ class PI2(Optimizer):
         return noise
 
     @contextmanager
-    def explore(self) -> Iterator[list[torch.Tensor]]:
+    def explore(self, include_mean: bool = False) -> Iterator[list[torch.Tensor]]:
         """Context in which each parameter holds its K noisy copies θ + ε, (K, *shape).
 
-        Yields the noise (one tensor per group). The parameters' own values are restored on
-        exit, also when the body raises.
+        Args:
+            include_mean: append the current, noise-free parameters as copy K, so each
+                parameter holds (K + 1, *shape): the evaluation roll-out of the current policy
+                then runs in the same batch as the exploration (worth it when a batch costs
+                about as much as one roll-out, as with a simulator). :meth:`step` still takes
+                the costs of the K noisy roll-outs only.
+
+        Yields the noise (one (K, *shape) tensor per group). The parameters' own values are
+        restored on exit, also when the body raises.
         """
         if self._exploring:
             raise ExplorationError("explore() is already active; nested exploration is not allowed")
@@ -264,6 +271,8 @@ class PI2(Optimizer):
             for group, eps in zip(self.param_groups, noise, strict=True):
                 p = group["params"][0]
                 saved.append((p, p.data))
+                if include_mean:
+                    eps = torch.cat([eps, torch.zeros_like(eps[:1])])
                 p.data = p.data + eps
             yield noise
         finally:

@@ -1,0 +1,483 @@
+"""Pick-and-place in the cupboard (Stulp & Schaal 2011, section V, Eq. 24–25, Figs. 9–12).
+
+Two 7-D DMPs: the grasp-site position (3) and the hand posture (spread, F1, F2, F3 flexion;
+4), orientation fixed. DMP 1 reaches from rest to the cylinder on the centre shelf and closes
+the hand (goal g₁ = where the object is grasped); DMP 2 takes it out, moves it to the shelf
+above or below, sets it down and opens the hand (goal g₂). Both are fitted by imitation to a
+scripted reach–close–transport–release demonstration (Fig. 9). During DMP 2 the potential
+field of Eq. 24 (:mod:`torchdmp.tasks.avoidance`) keeps the held object away from the shelves
+as a coupling term. The desired end-effector paths are mapped to joint space (damped
+pseudo-inverse, :class:`~torchdmp.robot.TaskSpaceMapper`) and executed by the simulated WAM.
+
+Cost (Eq. 25), per primitive with N its number of samples:
+
+    J = φ + (1/N) Σ_i (4 G_i + |ẍ_avoid,i| + |ẍ_i| / 250)
+
+G_i = 1 while DMP 2 transports (up to the start of the release) and the object is not held
+by the hand in simulation, else 0; ẍ_avoid is the coupling term; ẍ the desired end-effector
+acceleration; φ, for DMP 2 only, is the height of the object's bottom above the target shelf
+when the release starts (from simulation). A roll-out that cannot be executed (target out of
+reach) or whose simulation diverges costs as a failed grasp: G = 1 throughout the transport
+and φ = ``failure_height``. Hand-posture dimensions are not explored (σ = 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Literal
+
+import torch
+
+from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
+from torchdmp.exceptions import InvalidArgumentError
+from torchdmp.tasks.avoidance import AvoidanceField, avoidance_acceleration, cylinder_box_vectors
+
+Direction = Literal["up", "down"]
+
+
+@dataclass
+class PickAndPlaceConfig:
+    """Settings of the pick-and-place task; the paper's values are the defaults.
+
+    Attributes:
+        direction: ``"up"`` (centre → upper shelf) or ``"down"`` (centre → lower shelf).
+        reach_duration, transport_duration: durations of DMP 1 and DMP 2 (s) (ours).
+        dt: control period (s), 300 Hz as in the paper.
+        n_basis: basis functions per dimension; forcing_gain: κ (αβ: dimensionless θ).
+        grasp_height: initial grasp-site height above the centre shelf (m) (ours).
+        release_time: when the release starts, seconds into DMP 2 (ours).
+        n_rollouts, n_updates, sigma_shape, sigma_goal, decay, eliteness: PI² (paper:
+            K = 5, Σθ = 1.0 γ^u, Σg = 0.02 γ^u, γ = 0.9).
+        grasp_weight: the 4 of 4 G(t); acceleration_divisor: the 250 of |ẍ|/250.
+        failure_height: φ of a roll-out that could not be executed.
+        strategy: "shape", "goal", "greedy" or "hierarchical".
+        seed: PI²'s random seed.
+    """
+
+    direction: str = "up"
+    reach_duration: float = 1.5
+    transport_duration: float = 2.5
+    dt: float = 1.0 / 300.0
+    n_basis: int = 20
+    forcing_gain: float = 25.0 * 6.25 * 0.1
+    grasp_height: float = 0.15
+    release_time: float = 1.9
+    n_rollouts: int = 5
+    n_updates: int = 12
+    sigma_shape: float = 1.0
+    sigma_goal: float = 0.02
+    decay: float = 0.9
+    eliteness: float = 10.0
+    grasp_weight: float = 4.0
+    acceleration_divisor: float = 250.0
+    failure_height: float = 0.5
+    strategy: str = "hierarchical"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.direction not in ("up", "down"):
+            raise InvalidArgumentError(f"direction must be 'up' or 'down', got {self.direction!r}")
+        if self.strategy not in STRATEGIES:
+            raise InvalidArgumentError(
+                f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}"
+            )
+        for name in ("reach_duration", "transport_duration", "dt", "sigma_shape", "decay"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidArgumentError(f"{name} must be a finite number > 0, got {value!r}")
+        if not 0.0 < self.release_time < self.transport_duration:
+            raise InvalidArgumentError(
+                f"release_time must lie inside DMP 2's duration (0, {self.transport_duration}), "
+                f"got {self.release_time}"
+            )
+        if self.n_rollouts < 2:
+            raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def replace(self, **changes) -> PickAndPlaceConfig:
+        return PickAndPlaceConfig(**{**asdict(self), **changes})
+
+    @property
+    def release_index(self) -> int:
+        """Sample of DMP 2 at which the release starts."""
+        return round(self.release_time / self.dt)
+
+
+@dataclass(frozen=True)
+class PickAndPlaceCosts:
+    """Components of Eq. 25, each (K, 2, T_d) per primitive (DMP 2 padded) or (K, 2).
+
+    ``immediate`` returns the list PI² takes (one (K, T_d) per primitive).
+    """
+
+    grasp: list[torch.Tensor]
+    avoidance: list[torch.Tensor]
+    acceleration: list[torch.Tensor]
+    terminal: torch.Tensor
+
+    @property
+    def immediate(self) -> list[torch.Tensor]:
+        return [
+            g + a + c for g, a, c in zip(self.grasp, self.avoidance, self.acceleration, strict=True)
+        ]
+
+    def totals(self) -> dict[str, torch.Tensor]:
+        """Per component (K, 2) summed over time, and ``total`` (K,)."""
+        out = {
+            "grasp": torch.stack([g.sum(-1) for g in self.grasp], -1),
+            "avoidance": torch.stack([a.sum(-1) for a in self.avoidance], -1),
+            "acceleration": torch.stack([c.sum(-1) for c in self.acceleration], -1),
+            "release_height": self.terminal,
+        }
+        out["total"] = sum(out.values()).sum(-1)
+        return out
+
+
+class SceneGeometry:
+    """The shelves and the cylinder as tensors, with the placement shelf marked."""
+
+    def __init__(self, direction: str) -> None:
+        from torchdmp.robot.scene import CENTRE_SHELF, LOWER_SHELF, UPPER_SHELF, scene_geometry
+
+        scene = scene_geometry()
+        self.scene = scene
+        self.source = CENTRE_SHELF
+        self.target = UPPER_SHELF if direction == "up" else LOWER_SHELF
+        self.centres, self.half_sizes = scene.shelf_boxes()
+        self.exempt = torch.zeros(len(scene.shelves), dtype=torch.bool)
+        self.exempt[self.target] = True
+        self.radius = scene.cylinder_radius
+        self.height = 2 * scene.cylinder_half_height
+        self.source_top = scene.shelf_tops[self.source]
+        self.target_top = scene.shelf_tops[self.target]
+
+
+def avoidance_coupling(geometry: SceneGeometry, grasp_offset: torch.Tensor, field: AvoidanceField):
+    """Coupling term of Eq. 24 for DMP 2: the held cylinder's bottom is ``grasp_offset`` (K,)
+    below the grasp site (its axis passes through the grasp site)."""
+
+    def coupling(t: float, x: torch.Tensor, xd: torch.Tensor) -> torch.Tensor:
+        pos = x[..., :3]
+        z_low = pos[..., 2] - grasp_offset
+        sep = cylinder_box_vectors(
+            pos[..., :2],
+            z_low,
+            z_low + geometry.height,
+            geometry.radius,
+            geometry.centres.to(x),
+            geometry.half_sizes.to(x),
+        )
+        acc = avoidance_acceleration(sep, geometry.exempt.to(x.device), field)  # (*batch, 3)
+        return torch.cat([acc, torch.zeros_like(x[..., 3:])], dim=-1)
+
+    return coupling
+
+
+def demonstration(config: PickAndPlaceConfig, geometry: SceneGeometry):
+    """The scripted example movement of Fig. 9, split at the grasp into the two primitives.
+
+    Returns ``(reach, transport)``: (T₁ + 1, 7) and (T₂ + 1, 7) positions ⊕ hand postures,
+    each sampled every ``dt`` from its start to its end.
+    """
+    from torchdmp.robot import HAND_CLOSED, HAND_OPEN, REST_GRASP_POSITION, Segment, compose
+
+    scene = geometry.scene
+    x, y_in, _ = scene.cylinder_initial_position
+    z_grasp = geometry.source_top + config.grasp_height
+    z_place = geometry.target_top + config.grasp_height + 0.005  # set down, not dropped
+    y_out = scene.front_y - geometry.radius - 0.04  # the held cylinder clears the shelf edges
+    y_pre = y_in - 0.14
+    clear = 0.015
+    ho, hc = tuple(HAND_OPEN), tuple(HAND_CLOSED)
+    reach = compose(
+        REST_GRASP_POSITION,
+        ho,
+        [
+            Segment("reach", (x, y_pre, z_grasp), ho, 0.65),
+            Segment("approach", (x, y_in, z_grasp), ho, 0.45),
+            Segment("close", (x, y_in, z_grasp), hc, config.reach_duration - 1.1),
+        ],
+        config.dt,
+    )
+    transport_moves = [
+        Segment("lift_off", (x, y_in, z_grasp + clear), hc, 0.2),
+        Segment("retract", (x, y_out, z_grasp + clear), hc, 0.4),
+        Segment("move", (x, y_out, z_place + clear), hc, 0.6),
+        Segment("insert", (x, y_in, z_place + clear), hc, 0.4),
+        Segment("set_down", (x, y_in, z_place), hc, config.release_time - 1.6),
+        Segment("release", (x, y_in, z_place), ho, 0.5),
+    ]
+    rest = config.transport_duration - config.release_time - 0.5
+    if rest > 0:
+        transport_moves.append(Segment("still", (x, y_in, z_place), ho, rest))
+    transport = compose((x, y_in, z_grasp), hc, transport_moves, config.dt)
+    join = lambda m: torch.cat([m.positions, m.hand], dim=-1)  # noqa: E731
+    return join(reach), join(transport)
+
+
+def make_sequence(config: PickAndPlaceConfig, geometry: SceneGeometry | None = None) -> DMPSequence:
+    """Initial policy: two 7-D DMPs imitating the demonstration."""
+    geometry = geometry or SceneGeometry(config.direction)
+    demos = demonstration(config, geometry)
+    dmps = []
+    for demo, duration in zip(
+        demos, (config.reach_duration, config.transport_duration), strict=True
+    ):
+        dmp = DMP(
+            7,
+            config.n_basis,
+            duration=duration,
+            dt=config.dt,
+            amplitude="none",
+            forcing_gain=config.forcing_gain,
+            dtype=torch.float64,
+        )
+        dmp.imitate(demo.to(torch.float64), goal=demo[-1].to(torch.float64))
+        dmps.append(dmp)
+    return DMPSequence(dmps)
+
+
+def pi2_groups(sequence: DMPSequence, config: PickAndPlaceConfig) -> list[dict]:
+    """θ and g of both DMPs; exploration only in the 3 position dimensions."""
+    mask = torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+    return sequence.pi2_groups(config.sigma_shape * mask, config.sigma_goal * mask)
+
+
+@dataclass
+class Outcome:
+    """Everything one batch of roll-outs produced: the DMP roll-out, the execution, costs."""
+
+    rollout: SequenceRollout
+    avoidance: torch.Tensor  # (K, T₂, 3) coupling of DMP 2
+    execution: object | None  # ExecutionResult, None if nothing could be executed
+    executable: torch.Tensor  # (K,) reachable and not diverged
+    costs: PickAndPlaceCosts
+
+
+class PickAndPlace:
+    """Roll out, execute and cost batched pick-and-place sequences."""
+
+    def __init__(self, config: PickAndPlaceConfig) -> None:
+        from torchdmp.robot import MujocoExecutor, TaskSpaceMapper
+
+        self.config = config
+        self.geometry = SceneGeometry(config.direction)
+        self.field = AvoidanceField()
+        self.mapper = TaskSpaceMapper(dt=config.dt, on_unreachable="report")
+        self.executor = MujocoExecutor(control_dt=config.dt)
+
+    def rollout(self, sequence: DMPSequence) -> tuple[SequenceRollout, torch.Tensor]:
+        """DMP roll-out with obstacle avoidance in DMP 2; returns it and ẍ_avoid (K, T₂, 3)."""
+        g1 = sequence[0].goal.detach()
+        offset = g1[..., 2] - self.geometry.source_top  # grasp height above the object's bottom
+        coupling = avoidance_coupling(self.geometry, offset, self.field)
+        with torch.no_grad():
+            out = sequence(coupling=[None, coupling])
+        if out.positions.dim() == 2:  # an unbatched (noise-free) policy: a batch of one
+            out = _batch_of_one(out)
+        return out, out[1].coupling[..., :3]
+
+    def run(self, sequence: DMPSequence) -> Outcome:
+        """Roll out, map to joints, simulate and cost every roll-out of the batch."""
+        out, avoid = self.rollout(sequence)
+        k = out.positions.shape[0]
+        path = out.positions  # (K, T, 7)
+        joints = self.mapper.map(path[..., :3])
+        hand = self._hand(path[..., 3:])
+        execution = self.executor.execute(joints.q, joints.qd, joints.qdd, hand)
+        executable = joints.reachable & ~execution.diverged
+        costs = self.costs(out, avoid, execution, executable)
+        assert costs.terminal.shape == (k, 2)
+        return Outcome(out, avoid, execution, executable, costs)
+
+    def _hand(self, hand: torch.Tensor) -> torch.Tensor:
+        lo, hi = (torch.as_tensor(self.executor.hand_range[:, i]) for i in (0, 1))
+        return torch.minimum(torch.maximum(hand, lo), hi)
+
+    def costs(self, out: SequenceRollout, avoid, execution, executable) -> PickAndPlaceCosts:
+        """Eq. 25 for an executed batch (see :func:`eq25_costs`)."""
+        n1, n2 = out[0].n_samples, out[1].n_samples
+        held = execution.object_in_hand[:, n1 : n1 + n2]
+        bottom = execution.object_bottom_z[:, n1 + self.config.release_index]
+        return eq25_costs(
+            self.config, self.geometry.target_top, out, avoid, held, bottom, executable
+        )
+
+
+def eq25_costs(
+    config: PickAndPlaceConfig,
+    target_top: float,
+    rollout: SequenceRollout,
+    avoid: torch.Tensor,
+    held: torch.Tensor,
+    release_bottom: torch.Tensor,
+    executable: torch.Tensor,
+) -> PickAndPlaceCosts:
+    """Eq. 25 per primitive and sample.
+
+    Args:
+        config: weights, release time, failure height.
+        target_top: height of the placement shelf's top face (m).
+        rollout: the DMP roll-out, (K, T_d, 7) per primitive.
+        avoid: (K, T₂, 3) obstacle-avoidance coupling of DMP 2.
+        held: (K, T₂) the object is in the hand (from simulation) during DMP 2.
+        release_bottom: (K,) height of the object's bottom when the release starts.
+        executable: (K,) the roll-out could be executed (reachable, no divergence).
+    """
+    c = config
+    n1, n2 = rollout[0].n_samples, rollout[1].n_samples
+    k = rollout.positions.shape[0]
+    dtype = rollout.positions.dtype
+    acc = [
+        p.accelerations[..., :3].norm(dim=-1) / c.acceleration_divisor / p.n_samples
+        for p in rollout.primitives
+    ]
+    avoidance = [torch.zeros(k, n1, dtype=dtype), avoid.norm(dim=-1) / n2]
+    transport = (torch.arange(n2) < c.release_index).to(dtype)  # G applies before release
+    lost = torch.where(executable[:, None], 1.0 - held.to(dtype), 1.0)
+    grasp = [torch.zeros(k, n1, dtype=dtype), c.grasp_weight * lost * transport / n2]
+    height = (release_bottom.to(dtype) - target_top).clamp(0.0, c.failure_height)
+    height = torch.where(executable, height, c.failure_height)
+    terminal = torch.stack([torch.zeros_like(height), height], dim=-1)
+    return PickAndPlaceCosts(grasp=grasp, avoidance=avoidance, acceleration=acc, terminal=terminal)
+
+
+def _batch_of_one(out: SequenceRollout) -> SequenceRollout:
+    from dataclasses import replace
+
+    prims = tuple(
+        replace(
+            p,
+            positions=p.positions[None],
+            velocities=p.velocities[None],
+            accelerations=p.accelerations[None],
+            forcing=p.forcing[None],
+            coupling=None if p.coupling is None else p.coupling[None],
+        )
+        for p in out.primitives
+    )
+    return replace(
+        out,
+        primitives=prims,
+        positions=out.positions[None],
+        velocities=out.velocities[None],
+        accelerations=out.accelerations[None],
+    )
+
+
+class PickAndPlaceTask:
+    """Pick-and-place as a :class:`~torchdmp.tasks.runner.LearningTask` (evaluation in batch)."""
+
+    evaluate_in_batch = True
+
+    def __init__(self, config: PickAndPlaceConfig, world: PickAndPlace | None = None) -> None:
+        self.config = config
+        self.world = world or PickAndPlace(config)
+        initial = make_sequence(config, self.world.geometry)
+        self.initial_goals = tuple(p.goal.detach().numpy().copy() for p in initial.primitives)
+        self._initial_path = None
+
+    def make_sequence(self) -> DMPSequence:
+        return make_sequence(self.config, self.world.geometry)
+
+    def pi2_groups(self, sequence: DMPSequence) -> list[dict]:
+        return pi2_groups(sequence, self.config)
+
+    def hparams(self) -> dict:
+        return self.config.to_dict()
+
+    def rollout_costs(self, sequence: DMPSequence):
+        outcome = self.world.run(sequence)
+        return outcome.costs.immediate, outcome.costs.terminal
+
+    def rollout_costs_with_evaluation(self, sequence: DMPSequence):
+        outcome = self.world.run(sequence)
+        k = outcome.rollout.positions.shape[0] - 1
+        costs = outcome.costs
+        immediate = [c[:k] for c in costs.immediate]
+        return immediate, costs.terminal[:k], self.metrics(sequence, outcome, index=k)
+
+    def evaluate(self, sequence: DMPSequence) -> dict[str, float]:
+        return self.metrics(sequence, self.world.run(sequence), index=0)
+
+    def metrics(self, sequence: DMPSequence, outcome: Outcome, index: int) -> dict[str, float]:
+        """Evaluation metrics of roll-out ``index`` of a batch (the noise-free policy)."""
+        totals = outcome.costs.totals()
+        out = {"total": float(totals["total"][index])}
+        for name in ("grasp", "avoidance", "acceleration", "release_height"):
+            for d in range(2):
+                out[f"{name}_dmp{d + 1}"] = float(totals[name][index, d])
+        g1, g2 = (_member(p.goal.detach(), index) for p in sequence.primitives)
+        out["F1"] = float(g1[2] - self.initial_goals[0][2])
+        out["F2"] = float(g2[2] - self.initial_goals[1][2])
+        out["F3"] = float(outcome.rollout[1].positions[index, :, 1].min())
+        ex = outcome.execution
+        n1 = outcome.rollout[0].n_samples
+        transport = slice(n1, n1 + self.config.release_index)
+        out["held_fraction"] = float(ex.object_in_hand[index, transport].double().mean())
+        final = ex.object_pos[index, -1]
+        target = self.world.geometry.target_top + self.world.geometry.scene.cylinder_half_height
+        out["placed"] = float(
+            abs(float(final[2]) - target) < 0.02 and bool(outcome.executable[index])
+        )
+        out["executable"] = float(bool(outcome.executable[index]))
+        for axis, v in zip("xyz", g1[:3].tolist(), strict=True):
+            out[f"g1_{axis}"] = v
+        for axis, v in zip("xyz", g2[:3].tolist(), strict=True):
+            out[f"g2_{axis}"] = v
+        return out
+
+    def figure(self, sequence: DMPSequence, title: str):
+        from torchdmp.tasks.figures import plt
+
+        rollout, avoid = self.world.rollout(sequence)
+        if self._initial_path is None:
+            self._initial_path = self.world.rollout(self.make_sequence())
+        fig, ax = plt.subplots(figsize=(5, 5))
+        draw_side_view(
+            ax,
+            self.world.geometry,
+            [(self._initial_path, "initial", "0.7"), ((rollout, avoid), "current", "0.2")],
+            title,
+        )
+        fig.tight_layout()
+        return fig
+
+
+def _member(goal: torch.Tensor, index: int) -> torch.Tensor:
+    return goal[index] if goal.dim() == 2 else goal
+
+
+def draw_side_view(ax, geometry: SceneGeometry, paths, title: str, object_lines: bool = True):
+    """End-effector paths in the y–z plane (Figs. 10, 12): shelves as grey bars, segments where
+    obstacle avoidance is active in red, the object's base (moving up) or top (down) at 30 Hz."""
+    from matplotlib.patches import Rectangle
+
+    for box in geometry.scene.shelves:
+        (cy, cz), (hy, hz) = box.centre[1:], box.half_size[1:]
+        ax.add_patch(Rectangle((cy - hy, cz - hz), 2 * hy, 2 * hz, color="0.55"))
+    for (rollout, avoid), label, colour in paths:
+        x = rollout.positions[0].detach()  # (T, 7)
+        ax.plot(x[:, 1], x[:, 2], color=colour, lw=1.8, label=label)
+        n1 = rollout[0].n_samples
+        active = avoid[0].norm(dim=-1) > 0  # (T₂,)
+        y2, z2 = x[n1:, 1], x[n1:, 2]
+        ax.scatter(y2[active], z2[active], s=2, color="tab:red", zorder=3)
+        if object_lines:
+            offset = float(rollout[0].positions[0, -1, 2]) - geometry.source_top
+            up = geometry.target_top > geometry.source_top
+            for i in range(0, len(y2), 10):  # 30 Hz
+                base = float(z2[i]) - offset
+                end = base + (0.03 if up else -0.03) + (0.0 if up else geometry.height)
+                start = base if up else base + geometry.height
+                ax.plot([y2[i], y2[i]], [start, end], color=colour, lw=0.4, alpha=0.6)
+    ax.set_xlim(0.45, 1.15)
+    ax.set_ylim(-0.2, 1.05)
+    ax.set_aspect("equal")
+    ax.set_xlabel("y (m), toward the cupboard")
+    ax.set_ylabel("z (m)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")

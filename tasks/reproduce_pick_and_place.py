@@ -1,0 +1,417 @@
+"""Reproduce the pick-and-place experiments of Stulp & Schaal (2011), section V (Figs. 10–12).
+
+Experiments (each 5 learning sessions of 12 updates × K = 5 = 60 roll-outs):
+
+* moving the cylinder up and down with hierarchical PI² (Figs. 10, 11);
+* the four strategies (shape, goal, greedy, hierarchical) for moving up (Fig. 12).
+
+Writes, under ``--out`` (default ``runs/pick_and_place``): ``results.json`` (learning curves,
+features F1–F3, cost components, the paper's findings beside ours), ``learning_curves.png``
+(Fig. 10 inset), ``strategies.png`` (Fig. 12 left), ``features.png`` (Fig. 11),
+``paths_up.png``, ``paths_down.png`` (Fig. 10), ``paths_strategies.png`` (Fig. 12 right),
+GIF videos of the initial and learned motions, TensorBoard logs under ``tensorboard/``, and a
+checkpoint per session under ``sessions/`` (a killed run resumes where it stopped).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchdmp.checkpoint import atomic_write_json
+from torchdmp.tasks import figures
+from torchdmp.tasks.pick_and_place import (
+    PickAndPlace,
+    PickAndPlaceConfig,
+    PickAndPlaceTask,
+    draw_side_view,
+)
+from torchdmp.tasks.runner import SessionResult, SessionSpec, run_session
+
+EXPERIMENTS = ("up-hierarchical", "down-hierarchical", "up-shape", "up-goal", "up-greedy")
+COMPONENTS = ("grasp", "avoidance", "acceleration", "release_height")
+PAPER_FINDINGS = {
+    "converged_by_60_rollouts": "costs converge after about 60 roll-outs",
+    "residual_is_acceleration": "the residual cost is due to the end-effector acceleration",
+    "up_F1_F2_decrease": "moving up: F1 and F2 decrease (grasp lower, place lower)",
+    "down_F1_F2_increase": "moving down: F1 and F2 increase",
+    "F3_decreases": "F3 (minimum y of DMP 2) decreases, up and down",
+    "hierarchical_lowest_mean_and_variance": "hierarchical: lowest mean and variance (up)",
+    "greedy_grasps_higher_and_exceeds_1": "greedy grasps higher and its cost goes above 1.0",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = PickAndPlaceConfig()
+    p = argparse.ArgumentParser(
+        prog="torchdmp-pick-and-place",
+        description="Reproduce the pick-and-place experiments (Stulp & Schaal 2011, section V).",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/pick_and_place"))
+    p.add_argument(
+        "--experiments",
+        nargs="+",
+        default=list(EXPERIMENTS),
+        help=f"direction-strategy pairs, from {list(EXPERIMENTS)}",
+    )
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--updates", type=int, default=d.n_updates)
+    p.add_argument("--rollouts", type=int, default=d.n_rollouts, help="K")
+    p.add_argument("--sigma-shape", type=float, default=d.sigma_shape)
+    p.add_argument("--sigma-goal", type=float, default=d.sigma_goal)
+    p.add_argument("--decay", type=float, default=d.decay)
+    p.add_argument("--figure-every", type=int, default=4)
+    p.add_argument("--no-video", action="store_true", help="skip the GIF videos")
+    p.add_argument("--no-tensorboard", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=2,
+        help="learning sessions run in parallel processes (1: in this process)",
+    )
+    p.add_argument("--crash-after", type=int, default=None, help=argparse.SUPPRESS)
+    return p
+
+
+def parse_experiment(name: str) -> tuple[str, str]:
+    direction, _, strategy = name.partition("-")
+    PickAndPlaceConfig(direction=direction, strategy=strategy)  # validates both
+    return direction, strategy
+
+
+def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
+    out: dict = {"rollouts_per_update": k, "experiments": {}}
+    for name, runs in sessions.items():
+        curves = np.array([[h["total"] for h in r.history] for r in runs])
+        final = [r.history[-1] for r in runs]
+        entry = {
+            "seeds": [r.spec.seed for r in runs],
+            "initial_total": float(curves[:, 0].mean()),
+            "final_total": {"mean": float(curves[:, -1].mean()), "std": float(curves[:, -1].std())},
+            "final_totals": curves[:, -1].tolist(),
+            "learning_curves": curves.tolist(),
+            "components": {
+                c: [float(np.mean([f[f"{c}_dmp{d}"] for f in final])) for d in (1, 2)]
+                for c in COMPONENTS
+            },
+            "features": {f: [[h[f] for h in r.history] for r in runs] for f in ("F1", "F2", "F3")},
+            "placed_fraction": float(np.mean([f["placed"] for f in final])),
+            "held_fraction": float(np.mean([f["held_fraction"] for f in final])),
+        }
+        out["experiments"][name] = entry
+    out["paper_findings"] = PAPER_FINDINGS
+    out["comparison"] = compare(out["experiments"])
+    return out
+
+
+def compare(ex: dict) -> dict:
+    """The paper's findings checked on our numbers (each with the figures it rests on)."""
+    checks: dict = {}
+
+    def mean_final(name: str, feature: str) -> float:
+        return float(np.mean([c[-1] for c in ex[name]["features"][feature]]))
+
+    hier = [n for n in ("up-hierarchical", "down-hierarchical") if n in ex]
+    if hier:
+        last = {n: np.array(ex[n]["learning_curves"]).mean(0) for n in hier}
+        drop = {n: float(c[0] - c[-1]) for n, c in last.items()}
+        late = {n: float(c[-3] - c[-1]) for n, c in last.items()}  # last 10 roll-outs
+        checks["converged_by_60_rollouts"] = {
+            "holds": all(late[n] <= 0.1 * max(drop[n], 1e-12) for n in hier),
+            "total_decrease": drop,
+            "decrease_in_last_two_updates": late,
+        }
+        share = {
+            n: ex[n]["components"]["acceleration"][0] + ex[n]["components"]["acceleration"][1]
+            for n in hier
+        }
+        frac = {n: share[n] / ex[n]["final_total"]["mean"] for n in hier}
+        checks["residual_is_acceleration"] = {
+            "holds": all(f > 0.5 for f in frac.values()),
+            "acceleration_share_of_final_cost": frac,
+        }
+    if "up-hierarchical" in ex:
+        f1, f2 = mean_final("up-hierarchical", "F1"), mean_final("up-hierarchical", "F2")
+        checks["up_F1_F2_decrease"] = {"holds": f1 < 0 and f2 < 0, "F1": f1, "F2": f2}
+    if "down-hierarchical" in ex:
+        f1, f2 = mean_final("down-hierarchical", "F1"), mean_final("down-hierarchical", "F2")
+        checks["down_F1_F2_increase"] = {"holds": f1 > 0 and f2 > 0, "F1": f1, "F2": f2}
+    if hier:
+        f3 = {
+            n: (float(np.mean([c[0] for c in ex[n]["features"]["F3"]])), mean_final(n, "F3"))
+            for n in hier
+        }
+        checks["F3_decreases"] = {
+            "holds": all(b < a for a, b in f3.values()),
+            "initial_and_final_F3": f3,
+        }
+    ups = [n for n in ("up-shape", "up-goal", "up-greedy", "up-hierarchical") if n in ex]
+    if len(ups) == 4:
+        means = {n: ex[n]["final_total"]["mean"] for n in ups}
+        stds = {n: ex[n]["final_total"]["std"] for n in ups}
+        checks["hierarchical_lowest_mean_and_variance"] = {
+            "holds": min(means, key=means.get) == "up-hierarchical"
+            and min(stds, key=stds.get) == "up-hierarchical",
+            "mean": means,
+            "std": stds,
+        }
+        greedy_curve = np.array(ex["up-greedy"]["learning_curves"]).mean(0)
+        f1g = mean_final("up-greedy", "F1")
+        checks["greedy_grasps_higher_and_exceeds_1"] = {
+            "holds": f1g > 0 and float(greedy_curve.max()) > 1.0,
+            "greedy_F1": f1g,
+            "greedy_max_mean_cost": float(greedy_curve.max()),
+        }
+    return checks
+
+
+def write_figures(
+    out: Path,
+    results: dict,
+    sessions: dict[str, list[SessionResult]],
+    tasks: dict[str, PickAndPlaceTask],
+) -> None:
+    ex = results["experiments"]
+    k = results["rollouts_per_update"]
+    hier = {
+        n.split("-")[0] + " (hierarchical)": np.array(ex[n]["learning_curves"])
+        for n in ("up-hierarchical", "down-hierarchical")
+        if n in ex
+    }
+    if hier:
+        figures.save(
+            figures.learning_curves(
+                hier,
+                xlabel="roll-outs",
+                x_scale=k,
+                title="pick-and-place, mean ± std (cf. Fig. 10)",
+            ),
+            out / "learning_curves.png",
+        )
+    ups = {n.split("-")[1]: np.array(ex[n]["learning_curves"]) for n in ex if n.startswith("up-")}
+    if len(ups) > 1:
+        figures.save(
+            figures.learning_curves(
+                ups, xlabel="roll-outs", x_scale=k, title="moving up: strategies (cf. Fig. 12)"
+            ),
+            out / "strategies.png",
+        )
+    fig, axes = figures.plt.subplots(1, 3, figsize=(13, 3.8))
+    for ax, feat in zip(axes, ("F1", "F2", "F3"), strict=True):
+        for n in ("up-hierarchical", "down-hierarchical"):
+            if n in ex:
+                c = np.array(ex[n]["features"][feat])
+                x = np.arange(c.shape[1]) * k
+                ax.plot(x, c.mean(0), label=n.split("-")[0])
+                ax.fill_between(x, c.mean(0) - c.std(0), c.mean(0) + c.std(0), alpha=0.25)
+        ax.set_title(
+            {
+                "F1": "F1: z of g1 − initial",
+                "F2": "F2: z of g2 − initial",
+                "F3": "F3: min y of DMP 2",
+            }[feat]
+        )
+        ax.set_xlabel("roll-outs")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    figures.save(fig, out / "features.png")
+    for n in ("up-hierarchical", "down-hierarchical"):
+        if n not in sessions:
+            continue
+        task = tasks[n]
+        world = task.world
+        fig, ax = figures.plt.subplots(figsize=(5.5, 6))
+        paths = [
+            (world.rollout(task.make_sequence()), "before learning", "0.7"),
+            (world.rollout(sessions[n][0].sequence), "after learning", "0.15"),
+        ]
+        draw_side_view(ax, world.geometry, paths, f"moving {n.split('-')[0]} (seed 0), cf. Fig. 10")
+        fig.tight_layout()
+        figures.save(fig, out / f"paths_{n.split('-')[0]}.png")
+    if len(ups) > 1:
+        fig, axes = figures.plt.subplots(1, len(ups), figsize=(4.2 * len(ups), 5), squeeze=False)
+        for ax, strategy in zip(axes[0], ups, strict=True):
+            task = tasks[f"up-{strategy}"]
+            paths = [
+                (task.world.rollout(task.make_sequence()), "initial", "0.7"),
+                (task.world.rollout(sessions[f"up-{strategy}"][0].sequence), strategy, "0.15"),
+            ]
+            draw_side_view(
+                ax, task.world.geometry, paths, f"{strategy} (seed 0)", object_lines=False
+            )
+        fig.tight_layout()
+        figures.save(fig, out / "paths_strategies.png")
+
+
+def write_videos(
+    out: Path, sessions: dict[str, list[SessionResult]], tasks: dict[str, PickAndPlaceTask]
+) -> list[str]:
+    from torchdmp.robot.render import render_rollout_gif
+
+    written = []
+    for n in ("up-hierarchical", "down-hierarchical"):
+        if n not in sessions:
+            continue
+        task = tasks[n]
+        for label, seq in (("initial", task.make_sequence()), ("learned", sessions[n][0].sequence)):
+            outcome = task.world.run(seq)
+            path = out / f"video_{n.split('-')[0]}_{label}.gif"
+            tmp = path.with_name(f".{path.name}.tmp.gif")
+            render_rollout_gif(tmp, outcome.execution.qpos[0].numpy(), fps=15)
+            tmp.replace(path)
+            written.append(path.name)
+    return written
+
+
+_WORLDS: dict[str, PickAndPlace] = {}
+
+
+def _name(config: PickAndPlaceConfig) -> str:
+    return f"{config.direction}-{config.strategy}"
+
+
+def _bar_updater(bar):
+    return None if bar is None else (lambda: bar.update(1))
+
+
+def _run_job(
+    job, *, out: Path, tensorboard: bool, figure_every: int, crash_after: int | None, on_update=None
+) -> tuple[SessionResult, float]:
+    """One learning session (also in a worker process, where the simulator is built once)."""
+    torch.set_num_threads(1)
+    config, seed = job
+    if config.direction not in _WORLDS:
+        _WORLDS[config.direction] = PickAndPlace(config)
+    task = PickAndPlaceTask(config, _WORLDS[config.direction])
+    name = _name(config)
+    spec = SessionSpec(
+        strategy=config.strategy,
+        seed=seed,
+        n_updates=config.n_updates,
+        n_rollouts=config.n_rollouts,
+        decay=config.decay,
+        eliteness=config.eliteness,
+    )
+    t0 = time.perf_counter()
+    result = run_session(
+        task,
+        spec,
+        out / "sessions" / f"{name}_seed{seed}",
+        tensorboard_dir=out / "tensorboard" / name / f"seed{seed}" if tensorboard else None,
+        figure_every=figure_every,
+        on_update=on_update,
+        crash_after=crash_after,
+    )
+    return result, time.perf_counter() - t0
+
+
+def print_table(results: dict) -> None:
+    print(f"\n{'experiment':20}{'initial':>9}{'final (mean ± std)':>22}{'placed':>8}")
+    for name, e in results["experiments"].items():
+        f = e["final_total"]
+        print(
+            f"{name:20}{e['initial_total']:>9.3f}{f['mean']:>14.3f} ± {f['std']:<6.3f}"
+            f"{e['placed_fraction']:>8.0%}"
+        )
+    for key, check in results["comparison"].items():
+        print(f"  {PAPER_FINDINGS[key]}: {'holds' if check['holds'] else 'does NOT hold'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        experiments = [parse_experiment(e) for e in args.experiments]
+        base = PickAndPlaceConfig(
+            n_updates=args.updates,
+            n_rollouts=args.rollouts,
+            sigma_shape=args.sigma_shape,
+            sigma_goal=args.sigma_goal,
+            decay=args.decay,
+        )
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=len(experiments) * len(args.seeds) * base.n_updates,
+            desc="pick-and-place",
+            unit="update",
+        )
+    start = time.perf_counter()
+    jobs = []
+    for direction, strategy in experiments:
+        config = base.replace(direction=direction, strategy=strategy)
+        for seed in args.seeds:
+            jobs.append((config, seed))
+    run = partial(
+        _run_job,
+        out=out,
+        tensorboard=not args.no_tensorboard,
+        figure_every=args.figure_every,
+        crash_after=args.crash_after,
+    )
+    finished: dict[tuple[str, int], tuple[SessionResult, float]] = {}
+    if args.jobs == 1:
+        for job in jobs:
+            finished[(_name(job[0]), job[1])] = run(job, on_update=_bar_updater(bar))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(run, job): job for job in jobs}
+            for future in as_completed(futures):
+                config, seed = futures[future]
+                finished[(_name(config), seed)] = future.result()
+                if bar is not None:
+                    bar.update(config.n_updates)
+    if bar is not None:
+        bar.close()
+    tasks: dict[str, PickAndPlaceTask] = {}
+    worlds: dict[str, PickAndPlace] = {}
+    sessions: dict[str, list[SessionResult]] = {}
+    timing: dict[str, list[float]] = {}
+    for config, seed in jobs:
+        name = _name(config)
+        if name not in tasks:
+            if config.direction not in worlds:
+                worlds[config.direction] = PickAndPlace(config)
+            tasks[name] = PickAndPlaceTask(config, worlds[config.direction])
+        result, seconds = finished[(name, seed)]
+        sessions.setdefault(name, []).append(result)
+        timing.setdefault(name, []).append(seconds)
+    results = summarise(sessions, base.n_rollouts)
+    results["config"] = base.to_dict()
+    atomic_write_json(out / "results.json", results)
+    write_figures(out, results, sessions, tasks)
+    videos = [] if args.no_video else write_videos(out, sessions, tasks)
+    print_table(results)
+    learned = [t for ts in timing.values() for t in ts]
+    elapsed = time.perf_counter() - start
+    atomic_write_json(out / "timing.json", {"session_seconds": timing, "total_seconds": elapsed})
+    print(
+        f"\nsessions: {np.mean(learned):.1f} s each on average (max {np.max(learned):.1f} s); "
+        f"total {elapsed:.0f} s"
+    )
+    print(f"wrote {out}/results.json, figures" + (f", {', '.join(videos)}" if videos else ""))
+    if not args.no_tensorboard:
+        print(f"TensorBoard: tensorboard --logdir {out / 'tensorboard'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

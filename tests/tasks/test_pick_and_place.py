@@ -1,0 +1,199 @@
+"""Pick-and-place (section V): Eq. 25 on crafted states, the coupling term in the scene,
+learning, determinism and resume."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from torchdmp import Rollout, SequenceRollout
+from torchdmp.exceptions import InvalidArgumentError
+from torchdmp.tasks.avoidance import AvoidanceField
+from torchdmp.tasks.pick_and_place import (
+    PickAndPlaceConfig,
+    PickAndPlaceTask,
+    SceneGeometry,
+    avoidance_coupling,
+    eq25_costs,
+)
+from torchdmp.tasks.runner import SessionSpec, run_session
+
+F64 = torch.float64
+
+
+def crafted_rollout(k: int, n1: int, n2: int, acc: float) -> SequenceRollout:
+    """Constant acceleration `acc` along x in both primitives (|ẍ| = acc at every sample)."""
+    prims = []
+    for n in (n1, n2):
+        t = torch.arange(n, dtype=F64) / 300
+        a = torch.zeros(k, n, 7, dtype=F64)
+        a[..., 0] = acc
+        a[..., 4] = 9.0  # hand dimensions never count
+        zeros = torch.zeros(k, n, 7, dtype=F64)
+        prims.append(Rollout(t, zeros, zeros, a, t, t[:, None], t[:, None], zeros))
+    path = torch.cat([p.positions for p in prims], 1)
+    return SequenceRollout(tuple(prims), torch.arange(n1 + n2) / 300, path, path, path, (0, n1))
+
+
+def test_eq25_components_by_hand() -> None:
+    config = PickAndPlaceConfig(release_time=1.0, transport_duration=2.0, reach_duration=1.0)
+    n1, n2, r = 300, 600, config.release_index
+    assert r == 300
+    rollout = crafted_rollout(3, n1, n2, acc=2.0)
+    avoid = torch.zeros(3, n2, 3, dtype=F64)
+    avoid[:, 100:200, 1] = -3.0  # 100 samples of |ẍ_avoid| = 3 and 50 of |(0, 0, 4/3·3)|
+    avoid[:, 200:250, 2] = 4.0
+    held = torch.ones(3, n2, dtype=torch.bool)
+    held[1, 150:] = False  # roll-out 1 drops the object at sample 150 of DMP 2
+    held[2, 350:] = False  # roll-out 2 lets go only after the release started: no penalty
+    bottom = torch.tensor([0.65 + 0.02, 0.40, 0.65 - 0.01], dtype=F64)  # target top = 0.65
+    executable = torch.tensor([True, True, True])
+    costs = eq25_costs(config, 0.65, rollout, avoid, held, bottom, executable)
+    tot = costs.totals()
+    # |ẍ|/250 averaged over each primitive: 2/250 (the hand's 9 rad/s² is ignored)
+    torch.testing.assert_close(tot["acceleration"], torch.full((3, 2), 2 / 250, dtype=F64))
+    # (1/N) Σ |ẍ_avoid| in DMP 2: (100·3 + 50·4) / 600
+    torch.testing.assert_close(tot["avoidance"][:, 1], torch.full((3,), 500 / 600, dtype=F64))
+    assert (tot["avoidance"][:, 0] == 0).all()
+    # G: 4 · (samples not held before the release) / N = 4 · (300 − 150) / 600 for roll-out 1
+    torch.testing.assert_close(tot["grasp"][:, 1], torch.tensor([0.0, 1.0, 0.0], dtype=F64))
+    # φ: height above the target shelf when the release starts (none below the shelf)
+    torch.testing.assert_close(
+        tot["release_height"][:, 1], torch.tensor([0.02, 0.0, 0.0], dtype=F64)
+    )
+    assert (tot["release_height"][:, 0] == 0).all()
+    expected = 2 * 2 / 250 + 500 / 600 + torch.tensor([0.02, 1.0, 0.0], dtype=F64)
+    torch.testing.assert_close(tot["total"], expected)
+    # what PI² receives: one (K, T_d) tensor per primitive summing to the same totals
+    imm = costs.immediate
+    assert [c.shape for c in imm] == [(3, n1), (3, n2)]
+    torch.testing.assert_close(
+        imm[0].sum(-1) + imm[1].sum(-1) + costs.terminal.sum(-1), tot["total"]
+    )
+
+
+def test_a_roll_out_that_cannot_be_executed_costs_a_finite_maximum() -> None:
+    config = PickAndPlaceConfig()
+    n1 = round(config.reach_duration / config.dt)
+    n2 = round(config.transport_duration / config.dt)
+    rollout = crafted_rollout(2, n1, n2, acc=1.0)
+    costs = eq25_costs(
+        config,
+        0.65,
+        rollout,
+        torch.zeros(2, n2, 3, dtype=F64),
+        torch.ones(2, n2, dtype=torch.bool),
+        torch.tensor([0.66, float("nan")], dtype=F64),
+        torch.tensor([True, False]),
+    )
+    tot = costs.totals()["total"]
+    assert torch.isfinite(tot).all()
+    fail = config.grasp_weight * config.release_index / n2 + config.failure_height
+    assert tot[1].item() == pytest.approx(tot[0].item() - 0.01 + fail, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def geometry_up() -> SceneGeometry:
+    return SceneGeometry("up")
+
+
+def test_coupling_pushes_the_held_object_away_and_spares_the_placement_shelf(geometry_up) -> None:
+    g = geometry_up
+    field = AvoidanceField()
+    offset = torch.tensor([0.15], dtype=F64)  # grasped at mid-height
+    coupling = avoidance_coupling(g, offset, field)
+    y_in = g.scene.cylinder_initial_position[1]
+    # resting on the centre shelf (the source): pushed up at full strength, divided by 3
+    x = torch.tensor([[0.0, y_in, g.source_top + 0.15, 0.0, 2.0, 2.0, 2.0]], dtype=F64)
+    c = coupling(0.0, x, torch.zeros_like(x))
+    torch.testing.assert_close(c[0, :3], torch.tensor([0.0, 0.0, 30 * 0.15 / 3], dtype=F64))
+    assert (c[0, 3:] == 0).all()  # no coupling on the hand posture
+    # 1 cm above the placement (upper) shelf, deep inside: its top is not avoided, and the
+    # cupboard's top panel is not a shelf, so nothing pushes
+    x[0, 2] = g.target_top + 0.01 + 0.15
+    assert coupling(0.0, x, torch.zeros_like(x)).abs().max() == 0
+    # the same pose over the centre shelf when moving down: that top is avoided
+    down = SceneGeometry("down")
+    x[0, 2] = down.source_top + 0.01 + 0.15
+    c = avoidance_coupling(down, offset, field)(0.0, x, torch.zeros_like(x))
+    assert c[0, 2].item() == pytest.approx(30 * 0.14 / 3)
+    # in front of the upper shelf's edge, 5 cm from it: pushed out of the cupboard (−y)
+    front = g.scene.front_y
+    x[0, 1:3] = torch.tensor([front - g.radius - 0.05, g.target_top - 0.10], dtype=F64)
+    c = coupling(0.0, x, torch.zeros_like(x))
+    assert c[0, 1].item() == pytest.approx(-30 * 0.10)
+
+
+def test_bad_configuration_is_refused() -> None:
+    with pytest.raises(InvalidArgumentError, match="direction"):
+        PickAndPlaceConfig(direction="sideways")
+    with pytest.raises(InvalidArgumentError, match="strategy"):
+        PickAndPlaceConfig(strategy="random")
+    with pytest.raises(InvalidArgumentError, match="release_time"):
+        PickAndPlaceConfig(release_time=3.0)
+    with pytest.raises(InvalidArgumentError, match="n_rollouts"):
+        PickAndPlaceConfig(n_rollouts=1)
+
+
+@pytest.fixture(scope="module")
+def task_up() -> PickAndPlaceTask:
+    return PickAndPlaceTask(PickAndPlaceConfig(direction="up"))
+
+
+def test_initial_policy_picks_and_places(task_up) -> None:
+    metrics = task_up.evaluate(task_up.make_sequence())
+    assert metrics["executable"] == 1.0 and metrics["placed"] == 1.0
+    assert metrics["held_fraction"] > 0.99
+    assert metrics["grasp_dmp2"] == 0.0 and metrics["release_height_dmp2"] < 0.01
+
+
+def test_short_learning_run_lowers_the_cost_and_is_deterministic(task_up, tmp_path) -> None:
+    spec = SessionSpec("hierarchical", seed=0, n_updates=8, n_rollouts=5, decay=0.9)
+    a = run_session(task_up, spec, tmp_path / "a").history
+    assert a[-1]["total"] < 0.8 * a[0]["total"], [h["total"] for h in a]
+    b = run_session(task_up, SessionSpec("hierarchical", 0, 3, 5, 0.9), tmp_path / "b").history
+    assert [h["total"] for h in b] == [h["total"] for h in a[:4]]  # same seed, same curve
+
+
+def _run(out, *extra) -> subprocess.CompletedProcess:
+    cmd = [
+        sys.executable,
+        "-m",
+        "torchdmp.tasks.reproduce_pick_and_place",
+        "--out",
+        str(out),
+        "--experiments",
+        "up-hierarchical",
+        "--seeds",
+        "0",
+        "--updates",
+        "3",
+        "--no-progress",
+        "--no-video",
+        "--figure-every",
+        "0",
+        "--jobs",
+        "1",
+        *extra,
+    ]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+def test_reproduction_resumes_after_sigkill(tmp_path) -> None:
+    reference = _run(tmp_path / "uninterrupted")
+    assert reference.returncode == 0, reference.stderr
+    killed = _run(tmp_path / "killed", "--crash-after", "2")
+    assert killed.returncode == -signal.SIGKILL
+    resumed = _run(tmp_path / "killed")
+    assert resumed.returncode == 0, resumed.stderr
+    a = json.loads((tmp_path / "uninterrupted" / "results.json").read_text())
+    b = json.loads((tmp_path / "killed" / "results.json").read_text())
+    assert a["experiments"] == b["experiments"]
+    assert len(a["experiments"]["up-hierarchical"]["learning_curves"][0]) == 4
+    for png in ("learning_curves.png", "features.png", "paths_up.png"):
+        assert (tmp_path / "killed" / png).exists()
