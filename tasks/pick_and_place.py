@@ -17,14 +17,16 @@ G_i = 1 while DMP 2 transports (up to the start of the release) and the object i
 by the hand in simulation, else 0; ẍ_avoid is the coupling term; ẍ the desired end-effector
 acceleration; φ, for DMP 2 only, is the height of the object's bottom above the target shelf
 when the release starts (from simulation). A roll-out that cannot be executed (target out of
-reach) or whose simulation diverges costs as a failed grasp: G = 1 throughout the transport
-and φ = ``failure_height``. Hand-posture dimensions are not explored (σ = 0).
+reach), whose simulation diverges, or whose object does not end on the target shelf (it fell
+off, was dropped or never arrived) costs as a failed grasp: G = 1 throughout the transport
+and φ = ``failure_height`` (finite, so PI² gives it a weight near zero, never NaN).
+Hand-posture dimensions are not explored (σ = 0).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import Literal
 
 import torch
@@ -32,12 +34,13 @@ import torch
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.tasks.avoidance import AvoidanceField, avoidance_acceleration, cylinder_box_vectors
+from torchdmp.tasks.runner import ConfigMixin
 
 Direction = Literal["up", "down"]
 
 
 @dataclass
-class PickAndPlaceConfig:
+class PickAndPlaceConfig(ConfigMixin):
     """Settings of the pick-and-place task; the paper's values are the defaults.
 
     Attributes:
@@ -93,12 +96,6 @@ class PickAndPlaceConfig:
             )
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
-
-    def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    def replace(self, **changes) -> PickAndPlaceConfig:
-        return PickAndPlaceConfig(**{**asdict(self), **changes})
 
     @property
     def release_index(self) -> int:
@@ -302,9 +299,24 @@ class PickAndPlace:
         n1, n2 = out[0].n_samples, out[1].n_samples
         held = execution.object_in_hand[:, n1 : n1 + n2]
         bottom = execution.object_bottom_z[:, n1 + self.config.release_index]
+        arrived = object_on_shelf(execution, self.geometry.target_top)
         return eq25_costs(
-            self.config, self.geometry.target_top, out, avoid, held, bottom, executable
+            self.config, self.geometry.target_top, out, avoid, held, bottom, executable & arrived
         )
+
+
+def object_on_shelf(execution, target_top: float, tolerance: float = 0.02) -> torch.Tensor:
+    """(K,) the object ends on the target shelf: its lowest point within 2 cm of the top face
+    (standing or toppled over; not fallen off, dropped or left behind)."""
+    return (execution.object_bottom_z[:, -1] - target_top).abs() < tolerance
+
+
+def object_standing(execution, target_top: float, tolerance: float = 0.02) -> torch.Tensor:
+    """(K,) the object ends upright (tilt < 15°) on the target shelf."""
+    quat = execution.object_quat[:, -1]  # (K, 4) w, x, y, z
+    axis_z = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
+    upright = axis_z > math.cos(math.radians(15.0))
+    return object_on_shelf(execution, target_top, tolerance) & upright
 
 
 def eq25_costs(
@@ -325,7 +337,9 @@ def eq25_costs(
         avoid: (K, T₂, 3) obstacle-avoidance coupling of DMP 2.
         held: (K, T₂) the object is in the hand (from simulation) during DMP 2.
         release_bottom: (K,) height of the object's bottom when the release starts.
-        executable: (K,) the roll-out could be executed (reachable, no divergence).
+        executable: (K,) the roll-out could be executed (reachable, no divergence) and the
+            object ended on the target shelf; where not, the roll-out costs as a failure
+            (G = 1 during the transport, φ = ``failure_height``).
     """
     c = config
     n1, n2 = rollout[0].n_samples, rollout[1].n_samples
@@ -418,11 +432,8 @@ class PickAndPlaceTask:
         n1 = outcome.rollout[0].n_samples
         transport = slice(n1, n1 + self.config.release_index)
         out["held_fraction"] = float(ex.object_in_hand[index, transport].double().mean())
-        final = ex.object_pos[index, -1]
-        target = self.world.geometry.target_top + self.world.geometry.scene.cylinder_half_height
-        out["placed"] = float(
-            abs(float(final[2]) - target) < 0.02 and bool(outcome.executable[index])
-        )
+        standing = object_standing(ex, self.world.geometry.target_top)
+        out["placed"] = float(bool(standing[index]) and bool(outcome.executable[index]))
         out["executable"] = float(bool(outcome.executable[index]))
         for axis, v in zip("xyz", g1[:3].tolist(), strict=True):
             out[f"g1_{axis}"] = v

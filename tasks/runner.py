@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import signal
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -20,6 +20,18 @@ import torch
 from torchdmp import PI2, DMPSequence
 from torchdmp.checkpoint import atomic_torch_save, torch_load
 from torchdmp.exceptions import NonFiniteError
+
+
+class ConfigMixin:
+    """``to_dict`` and ``replace`` for the tasks' configuration dataclasses."""
+
+    def to_dict(self) -> dict:
+        """JSON-friendly settings (what TensorBoard logs as hyper-parameters)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
+
+    def replace(self, **changes):
+        """A copy with some settings changed (validated again by ``__post_init__``)."""
+        return type(self)(**{**asdict(self), **changes})  # type: ignore[call-overload]
 
 
 class LearningTask(Protocol):

@@ -19,17 +19,18 @@ initial cost; see :func:`initial_cost`.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass
 
 import torch
 
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.pi2_updates import control_cost
+from torchdmp.tasks.runner import ConfigMixin
 
 
 @dataclass
-class ViapointConfig:
+class ViapointConfig(ConfigMixin):
     """Every setting of the via-point task; the paper's values are the defaults.
 
     Attributes:
@@ -70,7 +71,6 @@ class ViapointConfig:
     learn_end: bool = False
     seed: int = 0
     strategy: str = "hierarchical"
-    extra: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -106,14 +106,6 @@ class ViapointConfig:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
         if self.n_updates < 0:
             raise InvalidArgumentError(f"n_updates must be >= 0, got {self.n_updates}")
-
-    def to_dict(self) -> dict:
-        """JSON-friendly settings (what TensorBoard logs as hyper-parameters)."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"}
-
-    def replace(self, **changes) -> ViapointConfig:
-        """A copy with some settings changed (validated again)."""
-        return ViapointConfig(**{**asdict(self), **changes})
 
 
 def minimum_jerk(start: torch.Tensor, end: torch.Tensor, time: torch.Tensor, duration: float):

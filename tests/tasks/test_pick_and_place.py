@@ -197,3 +197,20 @@ def test_reproduction_resumes_after_sigkill(tmp_path) -> None:
     assert len(a["experiments"]["up-hierarchical"]["learning_curves"][0]) == 4
     for png in ("learning_curves.png", "features.png", "paths_up.png"):
         assert (tmp_path / "killed" / png).exists()
+
+
+def test_object_on_shelf_and_standing_from_the_final_pose() -> None:
+    from types import SimpleNamespace
+
+    from torchdmp.tasks.pick_and_place import object_on_shelf, object_standing
+
+    # upright; turned 120° about x (lying on the shelf); upright but on the centre shelf
+    quat = torch.tensor(
+        [[1.0, 0.0, 0.0, 0.0], [0.5, 0.8660254, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]], dtype=F64
+    )
+    bottom = torch.tensor([0.65, 0.651, 0.30], dtype=F64)  # on, on (lying), fallen below
+    ex = SimpleNamespace(
+        object_quat=quat[:, None].expand(3, 4, 4), object_bottom_z=bottom[:, None].expand(3, 4)
+    )
+    assert object_on_shelf(ex, 0.65).tolist() == [True, True, False]
+    assert object_standing(ex, 0.65).tolist() == [True, False, False]
