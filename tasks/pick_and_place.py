@@ -54,6 +54,8 @@ class PickAndPlaceConfig(ConfigMixin):
             K = 5, Σθ = 1.0 γ^u, Σg = 0.02 γ^u, γ = 0.9).
         grasp_weight: the 4 of 4 G(t); acceleration_divisor: the 250 of |ẍ|/250.
         failure_height: φ of a roll-out that could not be executed.
+        goal_axes: end-effector axes in which the goals are explored (the paper: all, "xyz";
+            "z" explores only the heights F1 and F2 are about).
         strategy: "shape", "goal", "greedy" or "hierarchical".
         seed: PI²'s random seed.
     """
@@ -75,6 +77,7 @@ class PickAndPlaceConfig(ConfigMixin):
     grasp_weight: float = 4.0
     acceleration_divisor: float = 250.0
     failure_height: float = 0.5
+    goal_axes: str = "xyz"
     strategy: str = "hierarchical"
     seed: int = 0
 
@@ -96,6 +99,11 @@ class PickAndPlaceConfig(ConfigMixin):
             )
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
+        if not self.goal_axes or set(self.goal_axes) - set("xyz"):
+            raise InvalidArgumentError(
+                "goal_axes must be a non-empty combination of 'x', 'y', 'z', "
+                f"got {self.goal_axes!r}"
+            )
 
     @property
     def release_index(self) -> int:
@@ -238,9 +246,13 @@ def make_sequence(config: PickAndPlaceConfig, geometry: SceneGeometry | None = N
 
 
 def pi2_groups(sequence: DMPSequence, config: PickAndPlaceConfig) -> list[dict]:
-    """θ and g of both DMPs; exploration only in the 3 position dimensions."""
+    """θ and g of both DMPs; exploration only in the position dimensions (goals: in the axes
+    named by ``config.goal_axes``)."""
     mask = torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)
-    return sequence.pi2_groups(config.sigma_shape * mask, config.sigma_goal * mask)
+    goal_mask = torch.tensor(
+        [float(a in config.goal_axes) for a in "xyz"] + [0.0] * 4, dtype=torch.float64
+    )
+    return sequence.pi2_groups(config.sigma_shape * mask, config.sigma_goal * goal_mask)
 
 
 @dataclass

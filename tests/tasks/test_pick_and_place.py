@@ -138,6 +138,19 @@ def test_bad_configuration_is_refused() -> None:
         PickAndPlaceConfig(release_time=3.0)
     with pytest.raises(InvalidArgumentError, match="n_rollouts"):
         PickAndPlaceConfig(n_rollouts=1)
+    with pytest.raises(InvalidArgumentError, match="goal_axes"):
+        PickAndPlaceConfig(goal_axes="w")
+
+
+def test_only_the_end_effector_position_is_explored(task_up) -> None:
+    from torchdmp.tasks.pick_and_place import pi2_groups
+
+    seq = task_up.make_sequence()
+    groups = pi2_groups(seq, PickAndPlaceConfig(goal_axes="z"))
+    shape_sigma = [g["sigma"].tolist() for g in groups if g["role"] == "shape"]
+    goal_sigma = [g["sigma"].tolist() for g in groups if g["role"] == "goal"]
+    assert shape_sigma == [[1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]] * 2  # hand posture not learned
+    assert goal_sigma == [[0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.0]] * 2
 
 
 @pytest.fixture(scope="module")
