@@ -219,8 +219,12 @@ def demonstration(config: PickAndPlaceConfig, geometry: SceneGeometry):
     if rest > 0:
         transport_moves.append(Segment("still", (x, y_in, z_place), ho, rest))
     transport = compose((x, y_in, z_grasp), hc, transport_moves, config.dt)
-    join = lambda m: torch.cat([m.positions, m.hand], dim=-1)  # noqa: E731
-    return join(reach), join(transport)
+    return _with_hand(reach), _with_hand(transport)
+
+
+def _with_hand(motion) -> torch.Tensor:
+    """(T, 7): the scripted motion's positions followed by its hand postures."""
+    return torch.cat([motion.positions, motion.hand], dim=-1)
 
 
 def make_sequence(config: PickAndPlaceConfig, geometry: SceneGeometry | None = None) -> DMPSequence:
@@ -292,14 +296,12 @@ class PickAndPlace:
     def run(self, sequence: DMPSequence) -> Outcome:
         """Roll out, map to joints, simulate and cost every roll-out of the batch."""
         out, avoid = self.rollout(sequence)
-        k = out.positions.shape[0]
         path = out.positions  # (K, T, 7)
         joints = self.mapper.map(path[..., :3])
         hand = self._hand(path[..., 3:])
         execution = self.executor.execute(joints.q, joints.qd, joints.qdd, hand)
         executable = joints.reachable & ~execution.diverged
         costs = self.costs(out, avoid, execution, executable)
-        assert costs.terminal.shape == (k, 2)
         return Outcome(out, avoid, execution, executable, costs)
 
     def _hand(self, hand: torch.Tensor) -> torch.Tensor:
