@@ -279,7 +279,9 @@ class PickAndPlace:
         self.config = config
         self.geometry = SceneGeometry(config.direction)
         self.field = AvoidanceField()
-        self.mapper = TaskSpaceMapper(dt=config.dt, on_unreachable="report")
+        # a roll-out counts as executable while IK tracks it within 1 cm (the executed path's
+        # own tolerance); the cost then judges the outcome in simulation
+        self.mapper = TaskSpaceMapper(dt=config.dt, tolerance=0.01, on_unreachable="report")
         self.executor = MujocoExecutor(control_dt=config.dt)
 
     def rollout(self, sequence: DMPSequence) -> tuple[SequenceRollout, torch.Tensor]:
@@ -300,7 +302,9 @@ class PickAndPlace:
         joints = self.mapper.map(path[..., :3])
         hand = self._hand(path[..., 3:])
         execution = self.executor.execute(joints.q, joints.qd, joints.qdd, hand)
-        executable = joints.reachable & ~execution.diverged
+        # judged by how well IK tracked the path, not by the mapper's conservative reach sphere
+        tracked = joints.position_error.amax(dim=-1) <= self.mapper.tolerance
+        executable = tracked & ~execution.diverged
         costs = self.costs(out, avoid, execution, executable)
         return Outcome(out, avoid, execution, executable, costs)
 
@@ -311,12 +315,25 @@ class PickAndPlace:
     def costs(self, out: SequenceRollout, avoid, execution, executable) -> PickAndPlaceCosts:
         """Eq. 25 for an executed batch (see :func:`eq25_costs`)."""
         n1, n2 = out[0].n_samples, out[1].n_samples
-        held = execution.object_in_hand[:, n1 : n1 + n2]
+        held = object_in_gripper(execution, n1, n2)
         bottom = execution.object_bottom_z[:, n1 + self.config.release_index]
         arrived = object_on_shelf(execution, self.geometry.target_top)
         return eq25_costs(
             self.config, self.geometry.target_top, out, avoid, held, bottom, executable & arrived
         )
+
+
+def object_in_gripper(execution, start: int, length: int, tolerance: float = 0.03) -> torch.Tensor:
+    """(K, length) G's "object in the gripper" from sample ``start`` on: the hand touches the
+    object (a finger or the palm) and the object moves with the hand, its centre within
+    ``tolerance`` of where the grasp at ``start`` would carry it. (Finger contact alone
+    misses objects held off-centre, pinched against the palm or by one finger pair.)"""
+    window = slice(start, start + length)
+    obj, hand = execution.object_pos[:, window], execution.grasp_pos[:, window]  # (K, T, 3)
+    offset = obj[:, :1] - hand[:, :1]  # (K, 1, 3) at the grasp
+    carried = (obj - hand - offset).norm(dim=-1) < tolerance
+    touching = execution.finger_contact[:, window].any(-1) | execution.palm_contact[:, window]
+    return carried & touching
 
 
 def object_on_shelf(execution, target_top: float, tolerance: float = 0.02) -> torch.Tensor:
@@ -444,8 +461,8 @@ class PickAndPlaceTask:
         out["F3"] = float(outcome.rollout[1].positions[index, :, 1].min())
         ex = outcome.execution
         n1 = outcome.rollout[0].n_samples
-        transport = slice(n1, n1 + self.config.release_index)
-        out["held_fraction"] = float(ex.object_in_hand[index, transport].double().mean())
+        held = object_in_gripper(ex, n1, self.config.release_index)
+        out["held_fraction"] = float(held[index].double().mean())
         standing = object_standing(ex, self.world.geometry.target_top)
         out["placed"] = float(bool(standing[index]) and bool(outcome.executable[index]))
         out["executable"] = float(bool(outcome.executable[index]))

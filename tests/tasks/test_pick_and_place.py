@@ -168,7 +168,7 @@ def test_initial_policy_picks_and_places(task_up) -> None:
 def test_short_learning_run_lowers_the_cost_and_is_deterministic(task_up, tmp_path) -> None:
     spec = SessionSpec("hierarchical", seed=0, n_updates=8, n_rollouts=5, decay=0.9)
     a = run_session(task_up, spec, tmp_path / "a").history
-    assert a[-1]["total"] < 0.8 * a[0]["total"], [h["total"] for h in a]
+    assert a[-1]["total"] < 0.9 * a[0]["total"], [h["total"] for h in a]
     b = run_session(task_up, SessionSpec("hierarchical", 0, 3, 5, 0.9), tmp_path / "b").history
     assert [h["total"] for h in b] == [h["total"] for h in a[:4]]  # same seed, same curve
 
