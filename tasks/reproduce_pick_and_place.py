@@ -118,6 +118,13 @@ def compare(ex: dict) -> dict:
     def mean_final(name: str, feature: str) -> float:
         return float(np.mean([c[-1] for c in ex[name]["features"][feature]]))
 
+    def shift(name: str, feature: str) -> float:
+        """Mean change of a feature in units of its standard error over the sessions: a
+        trend counts when it is beyond one standard error (|t| > 1)."""
+        final = np.array([c[-1] - c[0] for c in ex[name]["features"][feature]])
+        sem = final.std(ddof=1) / np.sqrt(len(final)) if len(final) > 1 else np.inf
+        return float(final.mean() / sem) if sem > 0 else 0.0
+
     hier = [n for n in ("up-hierarchical", "down-hierarchical") if n in ex]
     if hier:
         last = {n: np.array(ex[n]["learning_curves"]).mean(0) for n in hier}
@@ -137,12 +144,19 @@ def compare(ex: dict) -> dict:
             "holds": all(f > 0.5 for f in frac.values()),
             "acceleration_share_of_final_cost": frac,
         }
-    if "up-hierarchical" in ex:
-        f1, f2 = mean_final("up-hierarchical", "F1"), mean_final("up-hierarchical", "F2")
-        checks["up_F1_F2_decrease"] = {"holds": f1 < 0 and f2 < 0, "F1": f1, "F2": f2}
-    if "down-hierarchical" in ex:
-        f1, f2 = mean_final("down-hierarchical", "F1"), mean_final("down-hierarchical", "F2")
-        checks["down_F1_F2_increase"] = {"holds": f1 > 0 and f2 > 0, "F1": f1, "F2": f2}
+    for name, key, sign in (
+        ("up-hierarchical", "up_F1_F2_decrease", -1.0),
+        ("down-hierarchical", "down_F1_F2_increase", 1.0),
+    ):
+        if name in ex:
+            t = {f: shift(name, f) for f in ("F1", "F2")}
+            checks[key] = {
+                "holds": all(sign * v > 1.0 for v in t.values()),
+                "F1": mean_final(name, "F1"),
+                "F2": mean_final(name, "F2"),
+                "t_F1": t["F1"],
+                "t_F2": t["F2"],
+            }
     if hier:
         f3 = {
             n: (float(np.mean([c[0] for c in ex[n]["features"]["F3"]])), mean_final(n, "F3"))
@@ -163,10 +177,11 @@ def compare(ex: dict) -> dict:
             "std": stds,
         }
         greedy_curve = np.array(ex["up-greedy"]["learning_curves"]).mean(0)
-        f1g = mean_final("up-greedy", "F1")
+        f1g, t1g = mean_final("up-greedy", "F1"), shift("up-greedy", "F1")
         checks["greedy_grasps_higher_and_exceeds_1"] = {
-            "holds": f1g > 0 and float(greedy_curve.max()) > 1.0,
+            "holds": t1g > 1.0 and float(greedy_curve.max()) > 1.0,
             "greedy_F1": f1g,
+            "t_F1": t1g,
             "greedy_max_mean_cost": float(greedy_curve.max()),
         }
     return checks
