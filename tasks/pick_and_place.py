@@ -113,7 +113,8 @@ class PickAndPlaceConfig(ConfigMixin):
 
 @dataclass(frozen=True)
 class PickAndPlaceCosts:
-    """Components of Eq. 25, each (K, 2, T_d) per primitive (DMP 2 padded) or (K, 2).
+    """Components of Eq. 25: per primitive a (K, T_d) tensor of immediate costs for each
+    component, and the terminal costs φ, (K, 2).
 
     ``immediate`` returns the list PI² takes (one (K, T_d) per primitive).
     """

@@ -147,7 +147,7 @@ def run_session(
     def record(metrics: dict[str, float]) -> None:
         # history[u] is the noise-free evaluation of the policy after u updates
         if monitor is not None:
-            _log_eval(monitor, len(history), metrics)
+            monitor.log_evaluation(len(history), metrics)
         history.append(metrics)
 
     try:
@@ -207,8 +207,3 @@ def run_session(
         if monitor is not None:
             monitor.close()
     return SessionResult(spec, history, sequence, resumed_from)
-
-
-def _log_eval(monitor: Any, step: int, metrics: dict[str, float]) -> None:
-    for name, value in metrics.items():
-        monitor.writer.add_scalar(f"eval/{name}", float(value), step)

@@ -51,8 +51,8 @@ class TensorBoardMonitor:
     ) -> None:
         """Log one update: ``result`` of :meth:`PI2.step` and optional evaluation metrics."""
         w = self.writer
-        for name, value in (evaluation or {}).items():
-            w.add_scalar(f"eval/{name}", float(value), step)
+        if evaluation:
+            self.log_evaluation(step, evaluation)
         costs = result.total_costs[torch.isfinite(result.total_costs)]
         if costs.numel():
             w.add_scalar("rollouts/cost_mean", costs.mean().item(), step)
@@ -67,6 +67,11 @@ class TensorBoardMonitor:
         for d, ess in enumerate(result.effective_sample_size.tolist()):
             w.add_scalar(f"pi2/effective_sample_size_dmp{d + 1}", ess, step)
         w.add_scalar("pi2/n_invalid_rollouts", result.n_invalid, step)
+
+    def log_evaluation(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Log the noise-free evaluation metrics of the policy after ``step`` updates."""
+        for name, value in metrics.items():
+            self.writer.add_scalar(f"eval/{name}", float(value), step)
 
     def log_figure(self, tag: str, figure: Any, step: int) -> None:
         """Log a matplotlib figure (closed afterwards)."""
