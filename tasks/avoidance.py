@@ -30,8 +30,10 @@ class Separation:
     Attributes:
         p: (*batch, B, 3) vector from the box's closest point to the cylinder's closest point.
         normal: (*batch, B, 3) unit vector pointing from the box to the cylinder, defined also
-            where they touch (p = 0): vertical when the cylinder is above or below the box,
-            horizontal otherwise.
+            where they touch or overlap (p = 0): vertical when the cylinder is above or below
+            the box, horizontal when beside it, and the direction of least penetration when
+            they overlap (a desired path may sink the object into a shelf; without this the
+            field would vanish there and PI² would learn to exploit it).
         above: (*batch, B) the cylinder's bottom is at or above the box's top face.
     """
 
@@ -73,9 +75,36 @@ def cylinder_box_vectors(
     vertical = torch.cat([torch.zeros_like(h_dir), torch.ones_like(dz[..., None])], dim=-1)
     flat = torch.cat([h_dir, torch.zeros_like(dz[..., None])], dim=-1)
     normal = torch.where(sign != 0, sign * vertical, flat)
+    # overlapping (the desired path may sink the object into a shelf): push out the shortest way
+    inside = (sign == 0) & (dist < radius)  # (*batch, B, 1)
+    normal = torch.where(inside, _exit_direction(xy, zl, zh, radius, lo, hi, dist, h_dir), normal)
     norm = p.norm(dim=-1, keepdim=True)
     normal = torch.where(norm > 0, p / norm.clamp_min(1e-12), normal)
     return Separation(p=p, normal=normal, above=above)
+
+
+def _exit_direction(xy, zl, zh, radius, lo, hi, dist, h_dir) -> torch.Tensor:
+    """(*batch, B, 3) unit direction of least penetration of a cylinder overlapping a box:
+    up, down, or horizontally out of the nearest side face (or along ``h_dir`` when the axis
+    is outside the box's footprint)."""
+    depth_up, depth_down = hi[:, 2] - zl, zh - lo[:, 2]  # (*batch, B)
+    # horizontal exits through the four side faces: +x, -x, +y, -y
+    x, y = xy[..., 0], xy[..., 1]  # (*batch, 1)
+    sides = torch.stack([hi[:, 0] - x, x - lo[:, 0], hi[:, 1] - y, y - lo[:, 1]], dim=-1)
+    sides = sides + radius  # (*batch, B, 4)
+    side_dirs = torch.tensor(
+        [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], dtype=xy.dtype, device=xy.device
+    )
+    side_depth, side = sides.min(dim=-1)  # (*batch, B)
+    outside = dist[..., 0] > 0  # axis outside the footprint: only the rim overlaps
+    h_depth = torch.where(outside, radius - dist[..., 0], side_depth)
+    h_exit = torch.where(outside[..., None], h_dir, side_dirs[side])  # (*batch, B, 2)
+    depths = torch.stack([depth_up, depth_down, h_depth], dim=-1)  # (*batch, B, 3)
+    choice = depths.argmin(dim=-1, keepdim=True)  # (*batch, B, 1)
+    zeros = torch.zeros_like(h_exit[..., :1])
+    up = torch.cat([torch.zeros_like(h_exit), torch.ones_like(zeros)], dim=-1)
+    out = torch.cat([h_exit, zeros], dim=-1)
+    return torch.where(choice == 0, up, torch.where(choice == 1, -up, out))
 
 
 def avoidance_acceleration(

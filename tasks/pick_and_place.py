@@ -49,6 +49,8 @@ class PickAndPlaceConfig(ConfigMixin):
         dt: control period (s), 300 Hz as in the paper.
         n_basis: basis functions per dimension; forcing_gain: κ (αβ: dimensionless θ).
         grasp_height: initial grasp-site height above the centre shelf (m) (ours).
+        grasp_clearance: the demonstrated grasp site stops this far (m) in front of the
+            cylinder's axis, so that goal exploration toward the back rarely pushes it (ours).
         release_time: when the release starts, seconds into DMP 2 (ours).
         n_rollouts, n_updates, sigma_shape, sigma_goal, decay, eliteness: PI² (paper:
             K = 5, Σθ = 1.0 γ^u, Σg = 0.02 γ^u, γ = 0.9).
@@ -67,6 +69,7 @@ class PickAndPlaceConfig(ConfigMixin):
     n_basis: int = 20
     forcing_gain: float = 25.0 * 6.25 * 0.1
     grasp_height: float = 0.15
+    grasp_clearance: float = 0.01
     release_time: float = 1.9
     n_rollouts: int = 5
     n_updates: int = 12
@@ -191,7 +194,8 @@ def demonstration(config: PickAndPlaceConfig, geometry: SceneGeometry):
     from torchdmp.robot import HAND_CLOSED, HAND_OPEN, REST_GRASP_POSITION, Segment, compose
 
     scene = geometry.scene
-    x, y_in, _ = scene.cylinder_initial_position
+    x, y_axis, _ = scene.cylinder_initial_position
+    y_in = y_axis - config.grasp_clearance  # stop short of the axis: overshoot must not push
     z_grasp = geometry.source_top + config.grasp_height
     z_place = geometry.target_top + config.grasp_height + 0.005  # set down, not dropped
     y_out = scene.front_y - geometry.radius - 0.04  # the held cylinder clears the shelf edges

@@ -30,7 +30,7 @@
 
   <default>
     <default class="cupboard">
-      <geom type="box" contype="1" conaffinity="6" condim="3" friction="0.8 0.005 0.0001"
+      <geom type="box" contype="1" conaffinity="6" condim="3" friction="0.2 0.005 0.0001"
             rgba="0.72 0.56 0.38 1"/>
     </default>
   </default>
@@ -66,7 +66,7 @@
     <body name="object" pos="0 0.81 0.45">
       <freejoint name="object_free"/>
       <geom name="object_geom" type="cylinder" size="0.04 0.15" mass="0.25" contype="4"
-            conaffinity="3" condim="4" friction="1.0 0.02 0.001" rgba="0.85 0.15 0.12 1"/>
+            conaffinity="3" condim="4" friction="0.2 0.02 0.001" rgba="0.85 0.15 0.12 1"/>
       <site name="object_centre" size="0.005" group="4"/>
     </body>
 

@@ -22,7 +22,7 @@
     </default>
     <default class="bh">
       <joint damping="0.01" armature="0.001"/>
-      <geom contype="2" conaffinity="5" rgba="0.25 0.25 0.28 1" condim="4"
+      <geom contype="2" conaffinity="5" rgba="0.25 0.25 0.28 1" condim="4" priority="1"
             friction="1.5 0.02 0.001" solref="0.004 1" solimp="0.95 0.99 0.001"/>
       <default class="bh_finger_act">
         <position kp="2.0" kv="0.06" forcerange="-1.5 1.5"/>

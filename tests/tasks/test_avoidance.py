@@ -89,3 +89,21 @@ def test_field_is_the_negative_gradient_of_its_potential() -> None:
     scale = torch.tensor([1.0, 1.0, 1.0 / 3.0], dtype=F64)
     assert acc.abs().max() > 0.5
     torch.testing.assert_close(acc, -grad * scale, atol=1e-6, rtol=1e-6)
+
+
+def test_an_object_sunk_into_a_shelf_is_pushed_out_the_shortest_way() -> None:
+    """Overlap (p = 0) must not switch the field off: that would reward paths through shelves."""
+    # bottom 2 cm into shelf 1 from above (its top at 0.51): up, full strength, z / 3
+    acc, _ = accel(0.0, 0.8, 0.49, boxes=slice(0, 1))
+    torch.testing.assert_close(acc, torch.tensor([0.0, 0.0, 30 * 0.15 / 3], dtype=F64))
+    # top 1 cm into shelf 1 from below (its bottom at 0.49): down
+    acc, _ = accel(0.0, 0.8, 0.50 - H, boxes=slice(0, 1))
+    torch.testing.assert_close(acc, torch.tensor([0.0, 0.0, -30 * 0.15 / 3], dtype=F64))
+    # axis 1 cm behind the front edge (y = 0.6), the board across the cylinder's middle: out
+    # through the front face (1 + 4 cm), not up (15 cm) or down (17 cm)
+    acc, _ = accel(0.0, 0.61, 0.35, boxes=slice(0, 1))
+    torch.testing.assert_close(acc, torch.tensor([0.0, -30 * 0.15, 0.0], dtype=F64))
+    # axis 2 cm in front of the edge, rim overlapping the board: out along -y as well
+    acc, sep = accel(0.0, 0.58, 0.35, boxes=slice(0, 1))
+    assert sep.p.norm().item() == 0.0
+    torch.testing.assert_close(acc, torch.tensor([0.0, -30 * 0.15, 0.0], dtype=F64))

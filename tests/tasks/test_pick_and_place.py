@@ -165,6 +165,30 @@ def test_initial_policy_picks_and_places(task_up) -> None:
     assert metrics["grasp_dmp2"] == 0.0 and metrics["release_height_dmp2"] < 0.01
 
 
+def test_grasp_survives_goal_exploration_in_the_horizontal_axes(task_up) -> None:
+    """g₁ moved by up to 2 Σg = 4 cm toward the back, the front or a side (the reach is
+    otherwise the initial one): the palm may push the cylinder, which then slides on the
+    shelf instead of toppling, and the hand still carries it to the upper shelf."""
+    from torchdmp.tasks.pick_and_place import object_in_gripper, object_on_shelf
+
+    world, cfg = task_up.world, task_up.config
+    seq = task_up.make_sequence()
+    offsets = torch.zeros(8, 7, dtype=F64)
+    for i, (axis, d) in enumerate((a, d) for a in (0, 1) for d in (-0.04, -0.02, 0.02, 0.04)):
+        offsets[i, axis] = d
+    k = len(offsets)
+    for p in seq.primitives:
+        p.theta.data = p.theta.detach().expand(k, *p.theta.shape).clone()
+        p.goal.data = p.goal.detach().expand(k, 7).clone()
+    seq[0].goal.data += offsets
+    outcome = world.run(seq)
+    n1 = outcome.rollout[0].n_samples
+    held = object_in_gripper(outcome.execution, n1, cfg.release_index).double().mean(-1)
+    assert (held > 0.99).all(), held.tolist()
+    assert object_on_shelf(outcome.execution, world.geometry.target_top).all()
+    assert (outcome.costs.totals()["grasp"][:, 1] == 0).all()
+
+
 def test_short_learning_run_lowers_the_cost_and_is_deterministic(task_up, tmp_path) -> None:
     spec = SessionSpec("hierarchical", seed=0, n_updates=8, n_rollouts=5, decay=0.9)
     a = run_session(task_up, spec, tmp_path / "a").history
