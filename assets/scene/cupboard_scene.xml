@@ -10,6 +10,9 @@
   Sources of every figure: assets/README.md.
 
   Collision bits: scene contype 1 / conaffinity 6, robot 2 / 5, object 4 / 3.
+  Friction: cupboard and cylinder 0.2, below r/h = 0.27 for a push at the grasp height, so
+  a palm pushing the cylinder slides it instead of tipping it; the hand's geoms have
+  contact priority 1 and set the finger-cylinder friction (1.5).
 -->
 <mujoco model="wam_bh280_cupboard">
   <include file="../wam/wam_bh280.xml"/>
