@@ -17,6 +17,14 @@ singular value s_min of J is below eps. The null-space term z keeps the redundan
 rest posture and pushes joints away from their limits (zone width w). Accelerations are the
 (central) finite differences of the velocities. J and x come from pytorch-kinematics chains
 built from the shipped MJCF.
+
+The sequential loops of :meth:`TaskSpaceMapper.map` and :meth:`TaskSpaceMapper.solve_pose`
+(one tiny (K, 7) batch per step) evaluate J and x with
+:class:`~torchdmp.robot.serial_chain.SerialChain`, a lean numpy copy of that chain, and do
+the per-step linear algebra in numpy; on such small arrays this is 7-10x faster per step than
+pytorch-kinematics' generic torch FK and agrees with it to round-off. The public
+:meth:`~TaskSpaceMapper.forward` / :meth:`~TaskSpaceMapper.jacobian` and the error reports
+still use pytorch-kinematics.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ from torchdmp.robot.model import (
     hand_orientation,
     load_robot_model,
 )
+from torchdmp.robot.serial_chain import SerialChain
 
 __all__ = ["JointTrajectory", "TaskSpaceMapper", "orientation_error_angle"]
 
@@ -99,6 +108,36 @@ def orientation_error_angle(rot: torch.Tensor, rot_des: torch.Tensor) -> torch.T
 def _orientation_error_vector(rot: torch.Tensor, rot_des: torch.Tensor) -> torch.Tensor:
     """e_o = 1/2 sum_i r_i x r_des,i, world frame; (K, 3, 3) -> (K, 3)."""
     return 0.5 * torch.linalg.cross(rot, rot_des.expand_as(rot), dim=-2).sum(dim=-1)
+
+
+def _orientation_error_map(rot_des: np.ndarray) -> np.ndarray:
+    """(9, 3) G with e_o = vec(R) G for R (3, 3) flattened row-major (vec(R)[3 r + i] = R[r, i]).
+
+    e_o is linear in R: its component c is 1/2 sum_i (R[c1, i] R_des[c2, i] - R[c2, i]
+    R_des[c1, i]) with (c1, c2) the cyclic successors of c (the cross product of the columns).
+    """
+    g = np.zeros((3, 3, 3), dtype=rot_des.dtype)  # (row r of R, column i, component c)
+    for c in range(3):
+        c1, c2 = (c + 1) % 3, (c + 2) % 3
+        g[c1, :, c] += 0.5 * rot_des[c2]
+        g[c2, :, c] -= 0.5 * rot_des[c1]
+    return g.reshape(9, 3)
+
+
+@dataclass(frozen=True)
+class _LoopConstants:
+    """The mapper's targets and limits as numpy arrays, for the lean sequential loops."""
+
+    orientation_map: np.ndarray  # (9, 3) G of _orientation_error_map(R_des)
+    rest_posture: np.ndarray  # (7,)
+    lower: np.ndarray  # (7,)
+    upper: np.ndarray  # (7,)
+    zone_lower: np.ndarray  # (7,) lo + w
+    zone_upper: np.ndarray  # (7,) hi - w
+    zones_disjoint: bool  # lo + w <= hi - w for every joint
+    eye: np.ndarray  # (6, 6) I
+    damping_eye: np.ndarray  # (6, 6) lambda_0^2 I
+    threshold_eye: np.ndarray  # (6, 6) eps^2 I
 
 
 def _reach_geometry() -> tuple[np.ndarray, float, np.ndarray]:
@@ -181,6 +220,12 @@ class TaskSpaceMapper:
         self.dtype, self.device = dtype, torch.device(device)
         self.dt = float(dt)
         self.chain = build_arm_chain(GRASP_SITE, dtype=dtype, device=device)
+        #: lean numpy FK / Jacobian read from ``chain``, used by the sequential loops
+        self.lean_chain = SerialChain(self.chain, dtype=torch.empty(0, dtype=dtype).numpy().dtype)
+        #: run the loops of map / solve_pose through pytorch-kinematics and torch instead (the
+        #: original implementation, 7-10x slower per step; the reference for tests and
+        #: scripts/bench_sim.py)
+        self._reference_loops = False
         rot = hand_orientation() if orientation is None else orientation
         self.orientation = self._as_tensor(rot, "orientation", (3, 3))
         rt = self.orientation @ self.orientation.T
@@ -241,7 +286,10 @@ class TaskSpaceMapper:
         self, q: torch.Tensor, target: torch.Tensor, dt: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint velocity that reaches ``target`` in ``dt``; q (K, 7), target (K, 3) ->
-        (qd (K, 7), |e_p| (K,)). The null-space terms are velocities (gains in 1/s)."""
+        (qd (K, 7), |e_p| (K,)). The null-space terms are velocities (gains in 1/s).
+
+        With pytorch-kinematics and torch: the reference that :meth:`_step_velocity_lean`
+        reproduces to round-off (used with ``_reference_loops``)."""
         jac, pose = self.chain.jacobian_tensor(q, ret_eef_pose=True)  # (K, 6, 7), (K, 4, 4)
         e_p = target - pose[:, :3, 3]  # (K, 3)
         e_o = _orientation_error_vector(pose[:, :3, :3], self.orientation)  # (K, 3)
@@ -262,6 +310,86 @@ class TaskSpaceMapper:
         jt_sol = jac.transpose(1, 2) @ sol  # (K, 7, 2)
         qd = jt_sol[..., 0] + z - jt_sol[..., 1]  # J+ v + (I - J+ J) z
         return qd, e_p.norm(dim=-1)
+
+    def _loop_constants(self) -> _LoopConstants:
+        """R_des (as the map G), rest posture and limits as numpy arrays for the lean loops."""
+
+        def arr(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().numpy()
+
+        lower, upper = arr(self.lower), arr(self.upper)
+        zone_lower, zone_upper = lower + self.limit_zone, upper - self.limit_zone
+        eye = np.eye(6, dtype=self.lean_chain.dtype)
+        return _LoopConstants(
+            orientation_map=_orientation_error_map(arr(self.orientation)),
+            rest_posture=arr(self.rest_posture),
+            lower=lower,
+            upper=upper,
+            zone_lower=zone_lower,
+            zone_upper=zone_upper,
+            zones_disjoint=bool(np.all(zone_lower <= zone_upper)),
+            eye=eye,
+            damping_eye=self.damping**2 * eye,
+            threshold_eye=self.singular_threshold**2 * eye,
+        )
+
+    def _damped_jjt(self, jjt: np.ndarray, const: _LoopConstants) -> np.ndarray:
+        """J J^T + lambda^2 I (K, 6, 6) with lambda^2 of the module docstring, from J J^T.
+
+        lambda^2 = lambda_0^2 unless s_min < eps, which a Cholesky factorisation of
+        J J^T - eps^2 I rules out more cheaply than the eigenvalues; for all roll-outs at once,
+        and, when that fails, for each roll-out (so each row is what it would be alone).
+        """
+        try:
+            np.linalg.cholesky(jjt - const.threshold_eye)
+        except np.linalg.LinAlgError:  # some s_min <= eps: the smooth extra damping
+            pass
+        else:
+            return jjt + const.damping_eye
+        s_min2 = np.maximum(np.linalg.eigvalsh(jjt)[:, 0], 0.0)  # (K,) smallest sigma^2
+        ratio2 = np.minimum(s_min2 / self.singular_threshold**2, 1.0)
+        for k in range(jjt.shape[0]):
+            try:
+                np.linalg.cholesky(jjt[k] - const.threshold_eye)
+            except np.linalg.LinAlgError:
+                continue
+            ratio2[k] = 1.0
+        lam2 = self.damping**2 + self.singular_damping**2 * (1.0 - ratio2)  # (K,)
+        return jjt + lam2[:, None, None] * const.eye
+
+    def _step_velocity_lean(
+        self,
+        q: np.ndarray,
+        target: np.ndarray,
+        dt: float,
+        const: _LoopConstants,
+        kinematics: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """:meth:`_step_velocity` in numpy with the lean chain; q (K, 7), target (K, 3) ->
+        qd (K, 7). ``kinematics``: (J, x, R) at q if already evaluated.
+
+        Same equations, arranged for few operations: e_o = vec(R) G (linear in R),
+        max(0, lo + w - q) - max(0, q - (hi - w)) = clip(q, lo + w, hi - w) - q (exactly, where
+        lo + w <= hi - w), and
+        qd = J+ v + (I - J+ J) z = z + J^T (J J^T + lambda^2 I)^-1 (v - J z) (one solve).
+        """
+        jac, pos, rot = self.lean_chain.jacobian(q) if kinematics is None else kinematics
+        e_p = target - pos  # (K, 3)
+        # one (1, 9) @ (9, 3) product per roll-out: the same routine for any K, so that a row's
+        # result never depends on the others (a single (K, 9) @ (9, 3) product would switch
+        # BLAS kernels with K)
+        e_o = (rot.reshape(-1, 1, 9) @ const.orientation_map)[:, 0]  # (K, 3)
+        v = np.concatenate([e_p, self.orientation_gain * e_o], axis=-1) / dt  # (K, 6)
+        jac_t = jac.transpose(0, 2, 1)  # (K, 7, 6)
+        jjt = jac @ jac_t  # (K, 6, 6)
+        a = self._damped_jjt(jjt, const)  # (K, 6, 6)
+        if const.zones_disjoint:
+            push = np.minimum(np.maximum(q, const.zone_lower), const.zone_upper) - q
+        else:  # overlapping zones (a joint narrower than 2 w)
+            push = np.maximum(const.zone_lower - q, 0.0) - np.maximum(q - const.zone_upper, 0.0)
+        z = self.null_gain * (const.rest_posture - q) + self.limit_gain * push  # (K, 7)
+        rhs = v[:, :, None] - jac @ z[:, :, None]  # (K, 6, 1)
+        return z + (jac_t @ np.linalg.solve(a, rhs))[:, :, 0]  # (K, 7)
 
     def _clip(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         clipped = torch.minimum(torch.maximum(q, self.lower), self.upper)
@@ -326,6 +454,22 @@ class TaskSpaceMapper:
                 f"position[{bad}] = {x[bad].tolist()} is beyond the WAM's reach with the fixed "
                 f"hand orientation (wrist centre more than {self._reach:.3f} m from the shoulder)"
             )
+        solve = self._solve_reference if self._reference_loops else self._solve_lean
+        q = solve(q, x, iterations, tol, max_step)
+        pos, _ = self.forward(q)
+        err = (pos - x).norm(dim=-1)
+        if self.on_unreachable == "raise" and bool((err > self.tolerance).any()):
+            bad = int(torch.argmax(err))
+            raise UnreachableError(
+                f"position[{bad}] = {x[bad].tolist()} not reached within the joint limits: "
+                f"error {float(err[bad]):.4f} m > tolerance {self.tolerance} m"
+            )
+        return q[0] if single else q
+
+    def _solve_reference(
+        self, q: torch.Tensor, x: torch.Tensor, iterations: int, tol: float, max_step: float
+    ) -> torch.Tensor:
+        """The iterations of :meth:`solve_pose` with pytorch-kinematics; q (K, 7), x (K, 3)."""
         for _ in range(iterations):
             pos, _ = self.forward(q)
             gap = x - pos  # (K, 3)
@@ -336,15 +480,61 @@ class TaskSpaceMapper:
             target = pos + gap * torch.clamp(max_step / dist.clamp_min(1e-12), max=1.0)
             qd, _ = self._step_velocity(q, target, _SOLVE_DT)
             q, _ = self._clip(q + qd * _SOLVE_DT)
-        pos, _ = self.forward(q)
-        err = (pos - x).norm(dim=-1)
-        if self.on_unreachable == "raise" and bool((err > self.tolerance).any()):
-            bad = int(torch.argmax(err))
-            raise UnreachableError(
-                f"position[{bad}] = {x[bad].tolist()} not reached within the joint limits: "
-                f"error {float(err[bad]):.4f} m > tolerance {self.tolerance} m"
-            )
-        return q[0] if single else q
+        return q
+
+    def _solve_lean(
+        self, q: torch.Tensor, x: torch.Tensor, iterations: int, tol: float, max_step: float
+    ) -> torch.Tensor:
+        """:meth:`_solve_reference` in numpy with the lean chain (same steps, round-off apart)."""
+        const = self._loop_constants()
+        qn = q.detach().cpu().numpy().copy()  # (K, 7)
+        xn = x.detach().cpu().numpy()  # (K, 3)
+        for _ in range(iterations):
+            kin = self.lean_chain.jacobian(qn)  # (K, 6, 7), (K, 3), (K, 3, 3)
+            pos = kin[1]
+            gap = xn - pos  # (K, 3)
+            dist = np.sqrt((gap * gap).sum(axis=-1, keepdims=True))  # (K, 1)
+            if bool((dist < tol).all()):
+                break
+            # move along the straight line toward the target, at most max_step per iteration
+            target = pos + gap * np.minimum(max_step / np.maximum(dist, 1e-12), 1.0)
+            qd = self._step_velocity_lean(qn, target, _SOLVE_DT, const, kin)
+            qn = np.minimum(np.maximum(qn + qd * _SOLVE_DT, const.lower), const.upper)
+        return torch.from_numpy(qn).to(dtype=self.dtype, device=self.device)
+
+    def _track_reference(
+        self, q_start: torch.Tensor, targets: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Integrate the pseudo-inverse steps toward ``targets`` (K, T, 3) from q_start (K, 7)
+        with pytorch-kinematics -> (q (K, T + 1, 7), clamped (K, T): q[:, t] was clipped)."""
+        k, n_steps = targets.shape[:2]
+        qs = [q_start]
+        clamped = [torch.zeros(k, dtype=torch.bool, device=self.device)]
+        q = q_start
+        for t in range(n_steps):
+            qd, _ = self._step_velocity(q, targets[:, t], self.dt)
+            q, hit = self._clip(q + qd * self.dt)
+            qs.append(q)
+            clamped.append(hit)
+        return torch.stack(qs, dim=1), torch.stack(clamped[:-1], dim=1)
+
+    def _track_lean(
+        self, q_start: torch.Tensor, targets: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_track_reference` in numpy with the lean chain (same steps, round-off apart)."""
+        const = self._loop_constants()
+        k, n_steps = targets.shape[:2]
+        goal = targets.detach().cpu().numpy()  # (K, T, 3)
+        qs = np.empty((k, n_steps + 1, 7), dtype=self.lean_chain.dtype)  # (K, T + 1, 7)
+        unclipped = np.empty_like(qs)  # (K, T + 1, 7) q_t + qd_t dt before the clip
+        q = qs[:, 0] = unclipped[:, 0] = q_start.detach().cpu().numpy()
+        for t in range(n_steps):
+            qd = self._step_velocity_lean(q, goal[:, t], self.dt, const)
+            step = unclipped[:, t + 1] = q + qd * self.dt
+            q = qs[:, t + 1] = np.minimum(np.maximum(step, const.lower), const.upper)
+        clamped = (qs[:, :-1] != unclipped[:, :-1]).any(axis=-1)  # (K, T)
+        q_all = torch.from_numpy(qs).to(dtype=self.dtype, device=self.device)
+        return q_all, torch.from_numpy(clamped).to(device=self.device)
 
     def _initial_guess(self, q_guess: object, k: int, name: str) -> torch.Tensor:
         if q_guess is None:
@@ -395,7 +585,7 @@ class TaskSpaceMapper:
             )
         if not torch.isfinite(x).all():
             raise NonFiniteError("positions contains NaN or inf")
-        k, n_steps, _ = x.shape
+        k = x.shape[0]
         reach_ok = self._check_reach(x)  # (K, T)
         if self.on_unreachable == "raise" and not reach_ok.all():
             kk, tt = (int(i) for i in torch.nonzero(~reach_ok)[0])
@@ -412,23 +602,15 @@ class TaskSpaceMapper:
             self.on_unreachable = mode
         # constant-velocity extrapolation gives the last sample a target
         targets = torch.cat([x[:, 1:], 2.0 * x[:, -1:] - x[:, -2:-1]], dim=1)  # (K, T, 3)
-        qs = [q_start]
-        clamped = [torch.zeros(k, dtype=torch.bool, device=self.device)]
         inv_dt = 1.0 / self.dt
-        q = q_start
-        for t in range(n_steps):
-            qd, _ = self._step_velocity(q, targets[:, t], self.dt)
-            q, hit = self._clip(q + qd * self.dt)
-            qs.append(q)
-            clamped.append(hit)
-        q_all = torch.stack(qs, dim=1)  # (K, T + 1, 7)
+        track = self._track_reference if self._reference_loops else self._track_lean
+        q_all, clamped_t = track(q_start, targets)  # (K, T + 1, 7), (K, T)
         qd_all = (q_all[:, 1:] - q_all[:, :-1]) * inv_dt  # (K, T, 7), after clipping
         qdd_all = torch.gradient(qd_all, spacing=self.dt, dim=1)[0]  # (K, T, 7)
         q_out = q_all[:, :-1]  # (K, T, 7)
         pos, rot = self.forward(q_out)
         pos_err = (pos - x).norm(dim=-1)  # (K, T)
         rot_err = orientation_error_angle(rot, self.orientation)  # (K, T)
-        clamped_t = torch.stack(clamped[:-1], dim=1)  # (K, T)
         reachable = reach_ok.all(dim=1) & (pos_err.amax(dim=1) <= self.tolerance)
         if self.on_unreachable == "raise" and not bool(reachable.all()):
             bad = int(torch.nonzero(~reachable)[0, 0])

@@ -1,0 +1,200 @@
+"""Lean forward kinematics and geometric Jacobian of a revolute serial chain, in numpy.
+
+pytorch-kinematics' generic FK walks a tree of frames with many small torch operations; on
+the tiny batches of the sequential IK loops (K ~ 6 configurations per step, ~1200 steps)
+its per-operation overhead dominates. :class:`SerialChain` reads the same model from a
+``pytorch_kinematics.SerialChain`` (so pytorch-kinematics stays the single source of the
+kinematics) and folds it into one fixed transform per joint plus a fixed tool transform:
+
+    T_ee(q) = M_1(q_1) M_2(q_2) ... M_n(q_n) T_tool,      M_i(q_i) = A_i Rot(a_i, q_i)
+
+where A_i is the product of the static offsets (link offset @ joint offset) of all frames
+from the previous joint's frame up to and including joint i's frame, a_i the unit joint
+axis (in joint i's frame) and T_tool the product of the static offsets of the fixed frames
+after the last joint. Rodrigues' formula, in pytorch-kinematics' form (so that axes that
+are unit only to float32 precision give the same matrices),
+
+    Rot(a, q) = cos q I + sin q [a]_x + (1 - cos q) a a^T
+              = I + sin q [a]_x + (1 - cos q) (a a^T - I),
+
+makes M_i(q_i) = A_i + sin q_i (A_i [a_i]_x) + (1 - cos q_i) (A_i (a_i a_i^T - I)) one fused
+expression for all joints. The world frame of joint i is P_i = M_1 ... M_i (all prefixes in
+log2(n) doubling steps), with origin p_i and axis z_i = R(P_i) a_i (the joint's own rotation
+leaves its axis unchanged; the third column of P_i when a_i = e_z, as in MJCF and DH
+models). The geometric Jacobian of the end frame (origin p_ee), [linear; angular] in the
+base frame as pytorch-kinematics' ``jacobian_tensor`` returns it, has the columns
+
+    J_i = [z_i x (p_ee - p_i) ; z_i].
+
+Everything is plain numpy on (K, ...) arrays: a handful of vectorised operations of about
+a microsecond each, instead of tens of torch operations of several microseconds each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytorch_kinematics as pk
+import torch
+
+from torchdmp.exceptions import InvalidArgumentError
+
+__all__ = ["SerialChain", "cross"]
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product a x b over the last axis (length 3), with broadcasting.
+
+    (a x b)_x = a_y b_z - a_z b_y (and cyclic), read from views of [a, a] and [b, b]:
+    cheaper than ``np.cross`` or fancy indexing on tiny arrays.
+    """
+    aa = np.concatenate([a, a], axis=-1)  # (..., 6): x y z x y z
+    bb = np.concatenate([b, b], axis=-1)
+    return aa[..., 1:4] * bb[..., 2:5] - aa[..., 2:5] * bb[..., 1:4]
+
+
+def _rodrigues_terms(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) axis a -> (4, 4) [a]_x and a a^T - I, homogeneous with zero translation and last
+    row: the sin q and (1 - cos q) terms of Rot(a, q) - I."""
+    k = np.zeros((4, 4))
+    k[0, 1], k[0, 2], k[1, 2] = -axis[2], axis[1], -axis[0]
+    k[1, 0], k[2, 0], k[2, 1] = axis[2], -axis[1], axis[0]
+    p = np.zeros((4, 4))
+    p[:3, :3] = np.outer(axis, axis) - np.eye(3)
+    return k, p
+
+
+def _static_offset(frame: pk.Frame) -> torch.Tensor:
+    """(4, 4) float64 link offset @ joint offset of a pytorch-kinematics frame (identity if
+    absent): the frame's transform relative to its parent before the joint rotation."""
+    mats = [
+        torch.eye(4, dtype=torch.float64)
+        if offset is None
+        else offset.get_matrix()[0].detach().to("cpu", torch.float64)
+        for offset in (frame.link.offset, frame.joint.offset)
+    ]
+    return mats[0] @ mats[1]
+
+
+class SerialChain:
+    """Forward kinematics and geometric Jacobian of a revolute serial chain (see module doc).
+
+    The static offsets are read from the chain's frames (link offset @ joint offset) and
+    multiplied in float64. pytorch-kinematics pre-multiplies the same pairs in the dtype the
+    chain was built in (float32 for MJCF), so a frame with both a link offset and a joint
+    offset (a MuJoCo joint ``pos``) can differ from it at float32 round-off; for the WAM,
+    whose joints have no offset, both are exact.
+
+    Args:
+        chain: a ``pytorch_kinematics.SerialChain`` (root to end frame, revolute and fixed
+            joints only), e.g. from :func:`~torchdmp.robot.model.build_arm_chain`.
+        dtype: numpy floating dtype of the computation; default float64.
+
+    Attributes:
+        joint_names: names of the n joints, base to tip (pytorch-kinematics' order).
+        axes: (n, 3) unit joint axes a_i, each in its joint's frame.
+        offsets: (n, 4, 4) fixed transforms A_i from the previous joint's frame to joint i's
+            frame (before its rotation).
+        tool: (4, 4) fixed transform T_tool from the last joint's frame to the end frame.
+    """
+
+    def __init__(self, chain: pk.SerialChain, *, dtype: np.dtype | type = np.float64) -> None:
+        self.dtype = np.dtype(dtype)
+        if self.dtype.kind != "f":
+            raise InvalidArgumentError(f"dtype must be a floating dtype, got {self.dtype}")
+        frames = []
+        names = chain.get_frame_names(exclude_fixed=False)  # root to tip (depth first)
+        frame = chain.find_frame(names[0])
+        while frame is not None:
+            frames.append(frame)
+            if len(frame.children) > 1:
+                raise InvalidArgumentError(f"frame {frame.name!r} branches: not a serial chain")
+            frame = frame.children[0] if frame.children else None
+        offsets, axes, joint_names = [], [], []
+        acc = torch.eye(4, dtype=torch.float64)
+        for frame in frames:
+            # pk's FK: world_T[f] = world_T[parent] @ (link_offset @ joint_offset) @ joint_T
+            acc = acc @ _static_offset(frame)
+            kind = frame.joint.joint_type
+            if kind == "revolute":
+                offsets.append(acc)
+                axes.append(frame.joint.axis.detach().to("cpu", torch.float64))
+                joint_names.append(frame.joint.name)
+                acc = torch.eye(4, dtype=torch.float64)
+            elif kind != "fixed":
+                raise InvalidArgumentError(
+                    f"joint {frame.joint.name!r} is {kind}: only revolute and fixed joints are "
+                    "supported"
+                )
+        if not offsets:
+            raise InvalidArgumentError("the chain has no revolute joint")
+        self.joint_names: tuple[str, ...] = tuple(joint_names)
+        self.n_joints = len(joint_names)
+        axes_np = torch.stack(axes).numpy()  # (n, 3)
+        a = torch.stack(offsets).numpy()  # (n, 4, 4) A_i
+        terms = [_rodrigues_terms(x) for x in axes_np]
+        skew = np.stack([k for k, _ in terms])  # (n, 4, 4) [a_i]_x
+        proj = np.stack([p for _, p in terms])  # (n, 4, 4) a_i a_i^T - I
+        self.axes = axes_np.astype(self.dtype)
+        self.offsets = a.astype(self.dtype)
+        self.tool = acc.numpy().astype(self.dtype)  # (4, 4)
+        self._a_sin = (a @ skew).astype(self.dtype)  # (n, 4, 4) A_i [a_i]_x
+        self._a_cos = (a @ proj).astype(self.dtype)  # (n, 4, 4) A_i (a_i a_i^T - I)
+        #: every axis is e_z: z_i is the third column of P_i
+        self._z_axes = bool(np.array_equal(axes_np, np.tile([0.0, 0.0, 1.0], (self.n_joints, 1))))
+
+    def _check(self, q: np.ndarray) -> np.ndarray:
+        """q as a (K, n) array of the chain's dtype, or InvalidArgumentError."""
+        q = np.asarray(q, dtype=self.dtype)
+        if q.ndim != 2 or q.shape[1] != self.n_joints:
+            raise InvalidArgumentError(
+                f"q must have shape (K, {self.n_joints}), got {tuple(q.shape)}"
+            )
+        return q
+
+    def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World transforms of the joint frames and of the end frame.
+
+        Args:
+            q: (K, n) joint angles (rad).
+
+        Returns:
+            ``(frames, end)``: (K, n, 4, 4) P_i = M_1 ... M_i and (K, 4, 4) T_ee = P_n T_tool.
+        """
+        q = self._check(q)
+        s = np.sin(q)[..., None, None]  # (K, n, 1, 1)
+        c1 = (1.0 - np.cos(q))[..., None, None]
+        frames = self.offsets + s * self._a_sin + c1 * self._a_cos  # (K, n, 4, 4) M_i(q_i)
+        # prefix products by doubling: after the step with offset d, frames[:, i] (0-based)
+        # holds M_j ... M_i with j = max(0, i - 2d + 1)
+        d = 1
+        while d < self.n_joints:
+            frames[:, d:] = frames[:, :-d] @ frames[:, d:]
+            d *= 2
+        return frames, frames[:, -1] @ self.tool
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """End-frame position (K, 3) and rotation (K, 3, 3) for joints q (K, n)."""
+        _, end = self.joint_frames(q)
+        return end[:, :3, 3], end[:, :3, :3]
+
+    def jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Geometric Jacobian of the end frame, [linear; angular] in the base frame.
+
+        J_i = [z_i x (p_ee - p_i) ; z_i] with z_i = R(P_i) a_i (module docstring).
+
+        Args:
+            q: (K, n) joint angles (rad).
+
+        Returns:
+            ``(jac, position, rotation)``: (K, 6, n) Jacobian, (K, 3) end-frame position and
+            (K, 3, 3) end-frame rotation, all at q.
+        """
+        frames, end = self.joint_frames(q)
+        pos = end[:, :3, 3]  # (K, 3)
+        if self._z_axes:
+            z = frames[..., :3, 2]  # (K, n, 3)
+        else:
+            z = (frames[..., :3, :3] @ self.axes[:, :, None])[..., 0]  # (K, n, 3)
+        lin = cross(z, pos[:, None, :] - frames[..., :3, 3])  # (K, n, 3)
+        jac = np.concatenate([lin, z], axis=-1).transpose(0, 2, 1)  # (K, 6, n)
+        return jac, pos, end[:, :3, :3]
