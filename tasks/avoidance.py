@@ -77,7 +77,9 @@ def cylinder_box_vectors(
     normal = torch.where(sign != 0, sign * vertical, flat)
     # overlapping (the desired path may sink the object into a shelf): push out the shortest way
     inside = (sign == 0) & (dist < radius)  # (*batch, B, 1)
-    normal = torch.where(inside, _exit_direction(xy, zl, zh, radius, lo, hi, dist, h_dir), normal)
+    if bool(inside.any()):  # rare: skip the work on the common path
+        exit_dir = _exit_direction(xy, zl, zh, radius, lo, hi, dist, h_dir)
+        normal = torch.where(inside, exit_dir, normal)
     norm = p.norm(dim=-1, keepdim=True)
     normal = torch.where(norm > 0, p / norm.clamp_min(1e-12), normal)
     return Separation(p=p, normal=normal, above=above)
@@ -130,7 +132,5 @@ def avoidance_acceleration(
     index = closest[..., None].expand(*closest.shape, 3)
     direction = separation.normal.gather(-2, index)[..., 0, :]  # (*batch, 3)
     strength = torch.where(d < field.reach, field.gain * (field.reach - d), 0.0)
-    scale = torch.tensor(
-        [1.0, 1.0, 1.0 / field.z_divisor], dtype=direction.dtype, device=direction.device
-    )
-    return strength[..., None] * direction * scale
+    acc = strength[..., None] * direction  # (*batch, 3)
+    return torch.cat([acc[..., :2], acc[..., 2:] / field.z_divisor], dim=-1)

@@ -168,18 +168,23 @@ def avoidance_coupling(geometry: SceneGeometry, grasp_offset: torch.Tensor, fiel
     """Coupling term of Eq. 24 for DMP 2: the held cylinder's bottom is ``grasp_offset`` (K,)
     below the grasp site (its axis passes through the grasp site)."""
 
+    boxes: dict = {}  # (dtype, device) -> shelves on it, converted once per roll-out
+
     def coupling(t: float, x: torch.Tensor, xd: torch.Tensor) -> torch.Tensor:
+        key = (x.dtype, x.device)
+        if key not in boxes:
+            boxes[key] = (
+                geometry.centres.to(x),
+                geometry.half_sizes.to(x),
+                geometry.exempt.to(x.device),
+            )
+        centres, half_sizes, exempt = boxes[key]
         pos = x[..., :3]
         z_low = pos[..., 2] - grasp_offset
         sep = cylinder_box_vectors(
-            pos[..., :2],
-            z_low,
-            z_low + geometry.height,
-            geometry.radius,
-            geometry.centres.to(x),
-            geometry.half_sizes.to(x),
+            pos[..., :2], z_low, z_low + geometry.height, geometry.radius, centres, half_sizes
         )
-        acc = avoidance_acceleration(sep, geometry.exempt.to(x.device), field)  # (*batch, 3)
+        acc = avoidance_acceleration(sep, exempt, field)  # (*batch, 3)
         return torch.cat([acc, torch.zeros_like(x[..., 3:])], dim=-1)
 
     return coupling
