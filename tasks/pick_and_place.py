@@ -9,7 +9,8 @@ field of Eq. 24 (:mod:`torchdmp.tasks.avoidance`) keeps the held object away fro
 as a coupling term. The desired end-effector paths are mapped to joint space (damped
 pseudo-inverse, :class:`~torchdmp.robot.TaskSpaceMapper`) and executed by the simulated WAM.
 
-Cost (Eq. 25), per primitive with N its number of samples:
+Cost (Eq. 25), per primitive with N the number of samples of its movement (a settling phase,
+see :class:`~torchdmp.DMP`, is costed at the same rate per sample):
 
     J = φ + (1/N) Σ_i (4 G_i + |ẍ_avoid,i| + |ẍ_i| / 250)
 
@@ -58,6 +59,18 @@ class PickAndPlaceConfig(ConfigMixin):
         failure_height: φ of a roll-out that could not be executed.
         goal_axes: end-effector axes in which the goals are explored (the paper: all, "xyz";
             "z" explores only the heights F1 and F2 are about).
+        forcing_end, settling_time: how each primitive ends (see :class:`~torchdmp.DMP`):
+            by default its forcing vanishes at the end of the movement and a settling phase
+            of τ/2 follows, so that it ends at its goal at rest, where the next one starts.
+        exempt_tops: which shelves' top faces are not avoided while the object is above
+            them (footnote 2): ``"all"`` (default: the object starts resting on the centre
+            shelf and is placed on another, so no top face below it is an obstacle; at the
+            start only the shelf above acts, weakened by the division of z by 3) or
+            ``"target"`` (only the placement shelf's, the reading of v0.1).
+        avoid_after_release: keep the field of Eq. 24 on after the release starts. It acts
+            on the *held* object; once it is released the field would push the hand (and
+            the primitive away from its goal) on account of an object it no longer carries,
+            so by default it stops when the release starts (when G stops, too).
         strategy: "shape", "goal", "greedy" or "hierarchical".
         seed: PI²'s random seed.
     """
@@ -81,6 +94,10 @@ class PickAndPlaceConfig(ConfigMixin):
     acceleration_divisor: float = 250.0
     failure_height: float = 0.5
     goal_axes: str = "xyz"
+    forcing_end: str = "vanish"
+    settling_time: float | None = None
+    exempt_tops: str = "all"
+    avoid_after_release: bool = False
     strategy: str = "hierarchical"
     seed: int = 0
 
@@ -102,11 +119,31 @@ class PickAndPlaceConfig(ConfigMixin):
             )
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
+        if self.exempt_tops not in ("all", "target"):
+            raise InvalidArgumentError(
+                f"exempt_tops must be 'all' or 'target', got {self.exempt_tops!r}"
+            )
+        if self.forcing_end not in ("vanish", "decay"):
+            raise InvalidArgumentError(
+                f"forcing_end must be 'vanish' or 'decay', got {self.forcing_end!r}"
+            )
+        if self.settling_time is not None and not (
+            math.isfinite(self.settling_time) and self.settling_time >= 0
+        ):
+            raise InvalidArgumentError(
+                f"settling_time must be None or a finite number >= 0, got {self.settling_time!r}"
+            )
         if not self.goal_axes or set(self.goal_axes) - set("xyz"):
             raise InvalidArgumentError(
                 "goal_axes must be a non-empty combination of 'x', 'y', 'z', "
                 f"got {self.goal_axes!r}"
             )
+
+    @property
+    def movement_samples(self) -> tuple[int, int]:
+        """Samples of the movement of DMP 1 and DMP 2, without their settling phases: the N
+        of Eq. 25's 1/N."""
+        return round(self.reach_duration / self.dt), round(self.transport_duration / self.dt)
 
     @property
     def release_index(self) -> int:
@@ -146,9 +183,11 @@ class PickAndPlaceCosts:
 
 
 class SceneGeometry:
-    """The shelves and the cylinder as tensors, with the placement shelf marked."""
+    """The shelves and the cylinder as tensors, with the shelves whose top face is exempt
+    from avoidance (footnote 2) marked: every shelf (``exempt_tops="all"``) or only the
+    placement shelf (``"target"``)."""
 
-    def __init__(self, direction: str) -> None:
+    def __init__(self, direction: str, exempt_tops: str = "all") -> None:
         from torchdmp.robot.scene import CENTRE_SHELF, LOWER_SHELF, UPPER_SHELF, scene_geometry
 
         scene = scene_geometry()
@@ -156,21 +195,32 @@ class SceneGeometry:
         self.source = CENTRE_SHELF
         self.target = UPPER_SHELF if direction == "up" else LOWER_SHELF
         self.centres, self.half_sizes = scene.shelf_boxes()
-        self.exempt = torch.zeros(len(scene.shelves), dtype=torch.bool)
-        self.exempt[self.target] = True
+        if exempt_tops == "all":
+            self.exempt = torch.ones(len(scene.shelves), dtype=torch.bool)
+        else:
+            self.exempt = torch.zeros(len(scene.shelves), dtype=torch.bool)
+            self.exempt[self.target] = True
         self.radius = scene.cylinder_radius
         self.height = 2 * scene.cylinder_half_height
         self.source_top = scene.shelf_tops[self.source]
         self.target_top = scene.shelf_tops[self.target]
 
 
-def avoidance_coupling(geometry: SceneGeometry, grasp_offset: torch.Tensor, field: AvoidanceField):
+def avoidance_coupling(
+    geometry: SceneGeometry,
+    grasp_offset: torch.Tensor,
+    field: AvoidanceField,
+    until: float = math.inf,
+):
     """Coupling term of Eq. 24 for DMP 2: the held cylinder's bottom is ``grasp_offset`` (K,)
-    below the grasp site (its axis passes through the grasp site)."""
+    below the grasp site (its axis passes through the grasp site). Zero from ``until``
+    seconds into the primitive on (the release: the object is no longer carried)."""
 
     boxes: dict = {}  # (dtype, device) -> shelves on it, converted once per roll-out
 
     def coupling(t: float, x: torch.Tensor, xd: torch.Tensor) -> torch.Tensor:
+        if t >= until - 1e-9:
+            return torch.zeros_like(x)
         key = (x.dtype, x.device)
         if key not in boxes:
             boxes[key] = (
@@ -239,7 +289,7 @@ def _with_hand(motion) -> torch.Tensor:
 
 def make_sequence(config: PickAndPlaceConfig, geometry: SceneGeometry | None = None) -> DMPSequence:
     """Initial policy: two 7-D DMPs imitating the demonstration."""
-    geometry = geometry or SceneGeometry(config.direction)
+    geometry = geometry or SceneGeometry(config.direction, config.exempt_tops)
     demos = demonstration(config, geometry)
     dmps = []
     for demo, duration in zip(
@@ -252,6 +302,8 @@ def make_sequence(config: PickAndPlaceConfig, geometry: SceneGeometry | None = N
             dt=config.dt,
             amplitude="none",
             forcing_gain=config.forcing_gain,
+            forcing_end=config.forcing_end,  # type: ignore[arg-type]
+            settling_time=config.settling_time,
             dtype=torch.float64,
         )
         dmp.imitate(demo.to(torch.float64), goal=demo[-1].to(torch.float64))
@@ -287,7 +339,7 @@ class PickAndPlace:
         from torchdmp.robot import MujocoExecutor, TaskSpaceMapper
 
         self.config = config
-        self.geometry = SceneGeometry(config.direction)
+        self.geometry = SceneGeometry(config.direction, config.exempt_tops)
         self.field = AvoidanceField()
         # a roll-out counts as executable while IK tracks it within 1 cm (the executed path's
         # own tolerance); the cost then judges the outcome in simulation
@@ -298,7 +350,8 @@ class PickAndPlace:
         """DMP roll-out with obstacle avoidance in DMP 2; returns it and ẍ_avoid (K, T₂, 3)."""
         g1 = sequence[0].goal.detach()
         offset = g1[..., 2] - self.geometry.source_top  # grasp height above the object's bottom
-        coupling = avoidance_coupling(self.geometry, offset, self.field)
+        until = math.inf if self.config.avoid_after_release else self.config.release_time
+        coupling = avoidance_coupling(self.geometry, offset, self.field, until)
         with torch.no_grad():
             out = sequence(coupling=[None, coupling])
         if out.positions.dim() == 2:  # an unbatched (noise-free) policy: a batch of one
@@ -384,16 +437,18 @@ def eq25_costs(
     """
     c = config
     n1, n2 = rollout[0].n_samples, rollout[1].n_samples
+    # N of Eq. 25: the samples of the movement; a settling phase is costed at the same rate
+    m1, m2 = c.movement_samples
     k = rollout.positions.shape[0]
     dtype = rollout.positions.dtype
     acc = [
-        p.accelerations[..., :3].norm(dim=-1) / c.acceleration_divisor / p.n_samples
-        for p in rollout.primitives
+        p.accelerations[..., :3].norm(dim=-1) / c.acceleration_divisor / m
+        for p, m in zip(rollout.primitives, (m1, m2), strict=True)
     ]
-    avoidance = [torch.zeros(k, n1, dtype=dtype), avoid.norm(dim=-1) / n2]
+    avoidance = [torch.zeros(k, n1, dtype=dtype), avoid.norm(dim=-1) / m2]
     transport = (torch.arange(n2) < c.release_index).to(dtype)  # G applies before release
     lost = torch.where(executable[:, None], 1.0 - held.to(dtype), 1.0)
-    grasp = [torch.zeros(k, n1, dtype=dtype), c.grasp_weight * lost * transport / n2]
+    grasp = [torch.zeros(k, n1, dtype=dtype), c.grasp_weight * lost * transport / m2]
     height = (release_bottom.to(dtype) - target_top).clamp(0.0, c.failure_height)
     height = torch.where(executable, height, c.failure_height)
     terminal = torch.stack([torch.zeros_like(height), height], dim=-1)
@@ -473,6 +528,14 @@ class PickAndPlaceTask:
         n1 = outcome.rollout[0].n_samples
         held = object_in_gripper(ex, n1, self.config.release_index)
         out["held_fraction"] = float(held[index].double().mean())
+        # how far each primitive's end-effector path ends from its goal, and how fast
+        ends = [
+            (o.positions[index, -1, :3] - _member(p.goal.detach(), index)[:3]).norm()
+            for p, o in zip(sequence.primitives, outcome.rollout.primitives, strict=True)
+        ]
+        speeds = [o.velocities[index, -1, :3].norm() for o in outcome.rollout.primitives]
+        out["max_end_gap_m"] = float(max(ends))
+        out["max_end_speed_m_s"] = float(max(speeds))
         standing = object_standing(ex, self.world.geometry.target_top)
         out["placed"] = float(bool(standing[index]) and bool(outcome.executable[index]))
         out["executable"] = float(bool(outcome.executable[index]))
@@ -501,6 +564,7 @@ class PickAndPlaceTask:
 
 def _member(goal: torch.Tensor, index: int) -> torch.Tensor:
     return goal[index] if goal.dim() == 2 else goal
+
 
 
 def draw_side_view(ax, geometry: SceneGeometry, paths, title: str, object_lines: bool = True):

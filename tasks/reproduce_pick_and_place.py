@@ -36,6 +36,11 @@ from torchdmp.tasks.runner import SessionResult, SessionSpec, run_session
 
 EXPERIMENTS = ("up-hierarchical", "down-hierarchical", "up-shape", "up-goal", "up-greedy")
 COMPONENTS = ("grasp", "avoidance", "acceleration", "release_height")
+#: v0.1 (primitives ending away from their goals, only the target shelf's top exempt, the
+#: field on after the release), 5 seeds × 60 roll-outs: final cost mean and sample std, and
+#: the number of sessions ending with the object upright. Rerun with ``--forcing-end decay
+#: --settling-time 0 --exempt-tops target --avoid-after-release``.
+BEFORE: dict = {}
 PAPER_FINDINGS = {
     "converged_by_60_rollouts": "costs converge after about 60 roll-outs",
     "residual_is_acceleration": "the residual cost is due to the end-effector acceleration",
@@ -66,6 +71,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sigma-shape", type=float, default=d.sigma_shape)
     p.add_argument("--sigma-goal", type=float, default=d.sigma_goal)
     p.add_argument("--decay", type=float, default=d.decay)
+    p.add_argument(
+        "--forcing-end",
+        choices=("vanish", "decay"),
+        default=d.forcing_end,
+        help="'vanish': each DMP's forcing is gated to zero at the end of its movement and a "
+        "settling phase follows; 'decay': Eq. 2 literally (v0.1)",
+    )
+    p.add_argument(
+        "--settling-time",
+        type=float,
+        default=d.settling_time,
+        help="seconds of settling appended to each DMP (default: tau/2)",
+    )
+    p.add_argument(
+        "--exempt-tops",
+        choices=("all", "target"),
+        default=d.exempt_tops,
+        help="shelf top faces not avoided while the object is above them (footnote 2): "
+        "'all' shelves, or only the 'target' shelf (v0.1)",
+    )
+    p.add_argument(
+        "--avoid-after-release",
+        action="store_true",
+        help="keep the avoidance field on after the release starts (v0.1)",
+    )
+    p.add_argument("--goal-axes", default=d.goal_axes, help="axes in which goals are explored")
     p.add_argument("--figure-every", type=int, default=4)
     p.add_argument("--no-video", action="store_true", help="skip the GIF videos")
     p.add_argument("--no-tensorboard", action="store_true")
@@ -86,6 +117,12 @@ def parse_experiment(name: str) -> tuple[str, str]:
     return direction, strategy
 
 
+def sample_std(values) -> float:
+    """Sample standard deviation (ddof = 1); NaN for fewer than two values."""
+    values = np.asarray(values, dtype=float)
+    return float(values.std(ddof=1)) if values.size > 1 else float("nan")
+
+
 def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
     out: dict = {"rollouts_per_update": k, "experiments": {}}
     for name, runs in sessions.items():
@@ -94,7 +131,7 @@ def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
         entry = {
             "seeds": [r.spec.seed for r in runs],
             "initial_total": float(curves[:, 0].mean()),
-            "final_total": {"mean": float(curves[:, -1].mean()), "std": float(curves[:, -1].std())},
+            "final_total": {"mean": float(curves[:, -1].mean()), "std": sample_std(curves[:, -1])},
             "final_totals": curves[:, -1].tolist(),
             "learning_curves": curves.tolist(),
             "components": {
@@ -103,9 +140,23 @@ def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
             },
             "features": {f: [[h[f] for h in r.history] for r in runs] for f in ("F1", "F2", "F3")},
             "placed_fraction": float(np.mean([f["placed"] for f in final])),
+            "standing": f"{sum(int(f['placed']) for f in final)}/{len(final)}",
             "held_fraction": float(np.mean([f["held_fraction"] for f in final])),
+            "boundary": {
+                key: max(f[key] for f in final) for key in ("max_end_gap_m", "max_end_speed_m_s")
+            },
+        }
+        total = sum(sum(v) for v in entry["components"].values())
+        entry["component_shares"] = {
+            c: sum(v) / total if total > 0 else float("nan")
+            for c, v in entry["components"].items()
         }
         out["experiments"][name] = entry
+    out["boundary"] = {
+        key: max(e["boundary"][key] for e in out["experiments"].values())
+        for key in ("max_end_gap_m", "max_end_speed_m_s")
+    }
+    out["before"] = BEFORE
     out["paper_findings"] = PAPER_FINDINGS
     out["comparison"] = compare(out["experiments"])
     return out
@@ -350,6 +401,11 @@ def main(argv: list[str] | None = None) -> int:
             sigma_shape=args.sigma_shape,
             sigma_goal=args.sigma_goal,
             decay=args.decay,
+            forcing_end=args.forcing_end,
+            settling_time=args.settling_time,
+            exempt_tops=args.exempt_tops,
+            avoid_after_release=args.avoid_after_release,
+            goal_axes=args.goal_axes,
         )
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchdmp import end_errors
 from torchdmp.checkpoint import atomic_write_json
 from torchdmp.tasks import figures
 from torchdmp.tasks.runner import SessionResult, SessionSpec, run_session
@@ -37,6 +38,15 @@ from torchdmp.tasks.viapoint import (
 STRATEGY_ORDER = ("shape", "goal", "greedy", "hierarchical")
 #: The paper's total costs (section IV, Figs. 6–8).
 PAPER = {"initial": 191.0, "shape": 49.0, "goal": 66.0, "greedy": 43.0, "hierarchical": 40.0}
+#: v0.1 (primitives ending away from their goals: Eq. 2 literally, no settling phase), 5 seeds,
+#: sample std; rerun with ``--forcing-end decay --settling-time 0``.
+BEFORE = {
+    "initial": 192.6,
+    "shape": (50.8, 3.4),
+    "goal": (108.6, 0.3),
+    "greedy": (46.7, 11.3),
+    "hierarchical": (39.5, 2.45),
+}
 COMPONENT_COLOURS = {"viapoint": "tab:blue", "velocity": "tab:green", "control": "tab:gray"}
 
 
@@ -86,6 +96,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="also learn the final goal g2 (the paper learns only the subgoal g1)",
     )
     p.add_argument(
+        "--forcing-end",
+        choices=("vanish", "decay"),
+        default=d.forcing_end,
+        help="'vanish': the forcing term is gated to zero at the end of each DMP's movement; "
+        "'decay': Eq. 2 literally (v0.1)",
+    )
+    p.add_argument(
+        "--settling-time",
+        type=float,
+        default=d.settling_time,
+        help="seconds of settling appended to each DMP (default: tau/2)",
+    )
+    p.add_argument(
         "--figure-every",
         type=int,
         default=10,
@@ -111,6 +134,8 @@ def config_from_args(args: argparse.Namespace) -> ViapointConfig:
         decay=args.decay,
         eliteness=args.eliteness,
         learn_end=args.learn_end,
+        forcing_end=args.forcing_end,
+        settling_time=args.settling_time,
     )
 
 
@@ -132,15 +157,39 @@ def summarise(config: ViapointConfig, sessions: dict[str, list[SessionResult]]) 
         }
         out["strategies"][strategy] = {
             "seeds": [r.spec.seed for r in runs],
-            "final_total": {"mean": float(totals.mean()), "std": float(totals.std())},
+            "final_total": {"mean": float(totals.mean()), "std": sample_std(totals)},
             "final_totals": totals.tolist(),
             "components": comps,
             "subgoal": [[f[f"subgoal_{a}"] for a in "xyz"] for f in final],
             "learning_curves": [[h["total"] for h in r.history] for r in runs],
+            "boundary": boundary_figures([r.sequence for r in runs]),
         }
+    out["boundary"] = {
+        key: max(s["boundary"][key] for s in out["strategies"].values())
+        for key in ("max_end_gap_m", "max_end_speed_m_s")
+    }
     out["paper"] = PAPER
+    out["before"] = BEFORE
     out["comparison"] = compare(out)
     return out
+
+
+def sample_std(values) -> float:
+    """Sample standard deviation (ddof = 1); NaN for fewer than two values."""
+    values = np.asarray(values, dtype=float)
+    return float(values.std(ddof=1)) if values.size > 1 else float("nan")
+
+
+def boundary_figures(sequences) -> dict:
+    """Largest end gap |x_d(T) − g_d| and end speed |ẋ_d(T)| over the primitives of the
+    learned (noise-free) policies: the jumps a concatenated path would make."""
+    gaps, speeds = [], []
+    for seq in sequences:
+        with torch.no_grad():
+            gap, speed = end_errors(seq, seq())
+        gaps.append(float(gap.max()))
+        speeds.append(float(speed.max()))
+    return {"max_end_gap_m": max(gaps), "max_end_speed_m_s": max(speeds)}
 
 
 def compare(results: dict) -> dict:

@@ -46,6 +46,11 @@ class ViapointConfig(ConfigMixin):
         decay: γ; eliteness: h; control_cost: r of R = r I.
         viapoint_weight: the 10³ of Eq. 17; velocity_weight: the weight of |ẋ|².
         learn_end: also learn the final goal g₂ (the paper learns only the subgoal g₁).
+        forcing_end, settling_time: how each DMP ends (see :class:`~torchdmp.DMP`): by
+            default its forcing vanishes at t = ``duration`` and a settling phase of τ/2
+            follows, so that DMP 1 ends at g₁ at rest, where DMP 2 starts. The via-point
+            times stay seconds from the start of each DMP; the cost sums every sample,
+            settling ones included.
         seed: seed of PI²'s random generator.
         strategy: "shape", "goal", "greedy" or "hierarchical".
     """
@@ -69,6 +74,8 @@ class ViapointConfig(ConfigMixin):
     viapoint_weight: float = 1e3
     velocity_weight: float = 1.0
     learn_end: bool = False
+    forcing_end: str = "vanish"
+    settling_time: float | None = None
     seed: int = 0
     strategy: str = "hierarchical"
 
@@ -102,6 +109,16 @@ class ViapointConfig(ConfigMixin):
                     f"via_times[{d}] = {t} lies outside DMP {d + 1}'s duration "
                     f"[0, {(n - 1) * self.dt:.3g}] s (its last sample)"
                 )
+        if self.forcing_end not in ("vanish", "decay"):
+            raise InvalidArgumentError(
+                f"forcing_end must be 'vanish' or 'decay', got {self.forcing_end!r}"
+            )
+        if self.settling_time is not None and not (
+            math.isfinite(self.settling_time) and self.settling_time >= 0
+        ):
+            raise InvalidArgumentError(
+                f"settling_time must be None or a finite number >= 0, got {self.settling_time!r}"
+            )
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
         if self.n_updates < 0:
@@ -109,8 +126,9 @@ class ViapointConfig(ConfigMixin):
 
 
 def minimum_jerk(start: torch.Tensor, end: torch.Tensor, time: torch.Tensor, duration: float):
-    """Straight line with a bell-shaped speed: x(u) = x₀ + (g − x₀)(10u³ − 15u⁴ + 6u⁵)."""
-    u = (time / duration)[:, None]
+    """Straight line with a bell-shaped speed: x(u) = x₀ + (g − x₀)(10u³ − 15u⁴ + 6u⁵),
+    u = t / duration (held at 1 after the movement)."""
+    u = (time / duration).clamp(max=1.0)[:, None]  # at rest at the end afterwards
     return start + (end - start) * (10 * u**3 - 15 * u**4 + 6 * u**5)  # (T, 3)
 
 
@@ -125,6 +143,8 @@ def make_sequence(config: ViapointConfig, dtype: torch.dtype = torch.float64) ->
             duration=config.duration,
             dt=config.dt,
             forcing_gain=config.forcing_gain,
+            forcing_end=config.forcing_end,  # type: ignore[arg-type]
+            settling_time=config.settling_time,
             dtype=dtype,
         )
         demo = minimum_jerk(points[d], points[d + 1], dmp.time, config.duration)
@@ -247,7 +267,7 @@ def draw_paths(
     ax, config: ViapointConfig, initial: torch.Tensor, learned: torch.Tensor, title: str
 ):
     """x–y end-effector paths, initial (light) and learned (dark), with via-points (Figs. 6–7)."""
-    n = round(config.duration / config.dt)
+    n = learned.shape[0] // 2  # two primitives of equal length
     ax.plot(initial[:, 0], initial[:, 1], color="0.75", lw=2, label="initial")
     ax.plot(learned[:n, 0], learned[:n, 1], color="tab:blue", lw=2, label="DMP 1")
     ax.plot(learned[n:, 0], learned[n:, 1], color="tab:purple", lw=2, label="DMP 2")

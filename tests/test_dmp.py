@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from torchdmp import DMP
@@ -63,10 +65,13 @@ def _reference_ode(dmp: DMP, theta: np.ndarray, coupling=None):
     g = dmp.goal.detach().numpy()
     n = dmp.n_dims
 
+    s_end = np.exp(-a_s * dmp.duration / tau)  # phase at the end of the movement
+
     def rhs(t, z):
         x, xd, s = z[:n], z[n : 2 * n], z[2 * n]
         w = np.exp(-0.5 * h * (s - c) ** 2)
-        f = (theta @ (w * s / w.sum())) * (g - x0)
+        factor = s if dmp.forcing_end == "decay" else max(s - s_end, 0.0) / (1.0 - s_end)
+        f = (theta @ (w * factor / w.sum())) * (g - x0)
         extra = coupling(x, xd) if coupling is not None else 0.0
         xdd = (a * (b * (g - x) - tau * xd) + f + extra) / tau**2
         return np.concatenate([xd, xdd, [-a_s * s / tau]])
@@ -80,14 +85,25 @@ def _reference_ode(dmp: DMP, theta: np.ndarray, coupling=None):
     return sol.y[:n].T, sol.y[n : 2 * n].T
 
 
+@pytest.mark.parametrize("forcing_end", ["vanish", "decay"])
 @pytest.mark.parametrize("tau", [1.0, 1.5])
-def test_rollout_agrees_with_solve_ivp(tau: float) -> None:
+def test_rollout_agrees_with_solve_ivp(tau: float, forcing_end: str) -> None:
     """Exact spring + first-order hold on the forcing: < 1e-5 m at 300 Hz, second order in Δt."""
     rng = np.random.default_rng(1)
     theta = rng.normal(0.0, 50.0, size=(2, 8))
     errors = []
     for dt in (1 / 150, 1 / 300):
-        dmp = DMP(2, 8, duration=1.5, dt=dt, tau=tau, start=[0.1, 0.4], goal=[0.9, -0.2], dtype=F64)
+        dmp = DMP(
+            2,
+            8,
+            duration=1.5,
+            dt=dt,
+            tau=tau,
+            start=[0.1, 0.4],
+            goal=[0.9, -0.2],
+            forcing_end=forcing_end,
+            dtype=F64,
+        )
         with torch.no_grad():
             dmp.theta.copy_(torch.from_numpy(theta))
         out = dmp()
@@ -186,7 +202,8 @@ def test_parameters_receive_gradients() -> None:
 
 
 def minimum_jerk(x0: torch.Tensor, g: torch.Tensor, t: torch.Tensor, duration: float):
-    u = t / duration
+    """Minimum-jerk line over ``duration``, at rest at g afterwards (the settling phase)."""
+    u = (t / duration).clamp(max=1.0)
     sig = 10 * u**3 - 15 * u**4 + 6 * u**5
     dsig = (30 * u**2 - 60 * u**3 + 30 * u**4) / duration
     return x0 + (g - x0) * sig[:, None], (g - x0) * dsig[:, None]
@@ -284,4 +301,91 @@ def test_explicit_centres_and_widths_are_used() -> None:
         * torch.tensor(widths, dtype=F64)
         * (s[:, None] - torch.tensor(centres, dtype=F64)) ** 2
     )
-    torch.testing.assert_close(dmp.activations, expected)
+    moving = dmp.time < dmp.duration  # the forcing (and so PI²'s activations) ends there
+    assert int(moving.sum()) == dmp.movement_samples == 100
+    torch.testing.assert_close(dmp.activations[moving], expected[moving])
+    assert (dmp.activations[~moving] == 0).all() and (dmp.basis[~moving] == 0).all()
+    literal = DMP(1, 5, centres=centres, widths=widths, forcing_end="decay", dtype=F64)
+    torch.testing.assert_close(literal.activations, expected)
+
+
+# ---------------------------------------------------------------- ending at the goal, at rest
+KAPPA = 25.0 * 6.25  # the via-point scale: θ dimensionless (forcing_gain = αβ)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    amplitude=st.sampled_from(["goal-start", "none"]),
+    n_basis=st.integers(3, 20),
+    tau=st.sampled_from([1.0, 1.5, 2.5]),
+)
+def test_every_primitive_ends_at_its_goal_at_rest(
+    seed: int, amplitude: str, n_basis: int, tau: float
+) -> None:
+    """θ ~ N(0, 2²) at κ = αβ: the last sample lies within 1 mm of g and moves below 1 cm/s.
+
+    For τ ≥ 1 s (the tasks' primitives last 1, 1.5 and 2.5 s): the gap is independent of τ,
+    the end speed scales with 1/τ."""
+    gen = torch.Generator().manual_seed(seed)
+    start, goal = (torch.rand(3, generator=gen, dtype=F64) - 0.5 for _ in range(2))
+    dmp = DMP(
+        3,
+        n_basis,
+        duration=tau,
+        dt=0.01 * tau,
+        forcing_gain=KAPPA,
+        amplitude=amplitude,
+        start=start,
+        goal=goal,
+        dtype=F64,
+    )
+    theta = 2.0 * torch.randn(256, 3, n_basis, generator=gen, dtype=F64)
+    with torch.no_grad():
+        out = dmp(theta=theta)
+    assert (out.positions[:, -1] - goal).norm(dim=-1).max() < 1e-3
+    assert out.velocities[:, -1].norm(dim=-1).max() < 1e-2
+
+
+def test_eq2_taken_literally_does_not_end_at_the_goal() -> None:
+    """The defect the gate and the settling phase remove (so the test above can fail)."""
+    gen = torch.Generator().manual_seed(0)
+    kwargs = {"forcing_gain": KAPPA, "start": [0.88, 0.67, 0.3], "goal": [0.53, 0.72, 0.3]}
+    literal = DMP(3, 10, forcing_end="decay", settling_time=0.0, dtype=F64, **kwargs)
+    theta = 2.0 * torch.randn(1000, 3, 10, generator=gen, dtype=F64)
+    with torch.no_grad():
+        out = literal(theta=theta)
+    assert literal.n_samples == 100
+    assert (out.positions[:, -1] - literal.goal).norm(dim=-1).max() > 0.01  # > 1 cm
+    assert out.velocities[:, -1].norm(dim=-1).max() > 0.1  # > 10 cm/s
+
+
+def test_the_settling_phase_is_the_free_critically_damped_spring() -> None:
+    """After t = duration the forcing is exactly zero and the path is the closed form
+    y(t) = (y₀ + (ẏ₀ + ω y₀) t) e^{−ωt} from the state at t = duration."""
+    torch.manual_seed(4)
+    dmp = DMP(2, 10, forcing_gain=KAPPA, start=[0.0, 0.2], goal=[0.6, -0.3], dtype=F64)
+    with torch.no_grad():
+        out = dmp(theta=2.0 * torch.randn(2, 10, dtype=F64))
+    n = dmp.movement_samples
+    assert dmp.n_samples == n + round(dmp.settling_time / dmp.dt) == 150
+    assert (out.forcing[n:] == 0).all() and (out.forcing[n - 1] != 0).all()
+    t = (out.time[n:] - out.time[n]).numpy()
+    omega = dmp.alpha / (2 * dmp.tau)
+    for d in range(2):
+        y0 = float(out.positions[n, d] - dmp.goal[d].detach())
+        yd0 = float(out.velocities[n, d])
+        expected = float(dmp.goal[d]) + critically_damped(t, y0, yd0, omega)
+        np.testing.assert_allclose(out.positions[n:, d].detach().numpy(), expected, atol=1e-12)
+
+
+def test_the_gate_stays_close_to_eq2_and_is_continuous() -> None:
+    """γ(s) = (s − s_T)/(1 − s_T): within s_T of Eq. 2's s, 1 at the start, 0 at the end."""
+    dmp = DMP(1, 10, dtype=F64)
+    literal = DMP(1, 10, forcing_end="decay", dtype=F64)
+    moving = dmp.time < dmp.duration
+    factor = dmp.basis.sum(-1)  # Σ_j w_j γ / Σ w = γ(s)
+    assert factor[0] == pytest.approx(1.0)
+    assert (literal.basis.sum(-1)[moving] - factor[moving]).abs().max() <= 0.01 + 1e-9
+    assert factor[dmp.movement_samples - 1] < 1e-3  # → 0 continuously at t = duration
+    assert (factor[~moving] == 0).all()

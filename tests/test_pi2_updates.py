@@ -23,7 +23,8 @@ def reference_shape_update(weights, noise, activations):
         per_step = np.zeros((n, b_))
         for i in range(n):
             w = activations[i]
-            m = np.outer(w, w) / (w @ w)
+            # no active kernel (settling phase): θ has no effect, M = 0
+            m = np.outer(w, w) / (w @ w) if w @ w > 0 else np.zeros((b_, b_))
             per_step[i] = sum(weights[k, i] * m @ noise[k, d] for k in range(k_))
         for j in range(b_):
             num = sum((n - i) * activations[i, j] * per_step[i, j] for i in range(n))
@@ -42,6 +43,21 @@ def test_shape_update_matches_loops() -> None:
         torch.from_numpy(weights), torch.from_numpy(noise), torch.from_numpy(act)
     )
     np.testing.assert_allclose(got.numpy(), reference_shape_update(weights, noise, act), atol=1e-12)
+
+
+def test_shape_update_ignores_steps_without_active_kernels() -> None:
+    """The settling phase of a DMP has w_t = 0: those steps add nothing and cause no NaN."""
+    rng = np.random.default_rng(5)
+    k, t, d, b = 6, 15, 2, 4
+    act = rng.uniform(0.01, 1.0, (t, b))
+    act[10:] = 0.0
+    weights = rng.dirichlet(np.ones(k), size=t).T
+    noise = rng.normal(size=(k, d, b))
+    args = (torch.from_numpy(weights), torch.from_numpy(noise), torch.from_numpy(act))
+    got = upd.shape_update(*args)
+    np.testing.assert_allclose(got.numpy(), reference_shape_update(weights, noise, act), atol=1e-12)
+    a = upd.projected_noise_coefficients(args[1], args[2])
+    assert bool(torch.isfinite(a).all()) and bool((a[..., 10:] == 0).all())
 
 
 def test_equal_costs_give_the_projected_time_averaged_mean_noise() -> None:

@@ -39,7 +39,7 @@ def test_each_primitive_starts_at_rest_at_the_previous_goal() -> None:
     assert out.positions.shape == (sum(n), 2)
     assert out.boundaries == (0, n[0], n[0] + n[1])
     torch.testing.assert_close(out.positions[n[0] : n[0] + n[1]], out[1].positions)
-    assert out.time[n[0]] == pytest.approx(1.0)
+    assert out.time[n[0]] == pytest.approx(1.5)  # 1 s of movement, 0.5 s of settling
     assert torch.all(out.time[1:] > out.time[:-1])
 
 

@@ -35,7 +35,7 @@ from torchdmp import exceptions, pi2_updates
 from torchdmp.dmp import DMP, Coupling
 from torchdmp.pi2 import PI2, STRATEGIES, PI2Result
 from torchdmp.rollout import Rollout, SequenceRollout
-from torchdmp.sequence import DMPSequence
+from torchdmp.sequence import DMPSequence, end_errors
 
 __version__ = "0.1.0"
 
@@ -49,6 +49,7 @@ __all__ = [
     "Rollout",
     "SequenceRollout",
     "__version__",
+    "end_errors",
     "exceptions",
     "pi2_updates",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -17,6 +18,7 @@ Coupling = Callable[[float, torch.Tensor, torch.Tensor], torch.Tensor]
 """Coupling term c(t, x, ẋ) → (*batch, n_dims), e.g. obstacle avoidance (Eq. 24)."""
 
 Amplitude = Literal["goal-start", "none"]
+ForcingEnd = Literal["vanish", "decay"]
 
 
 def _basis_response(matrix: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
@@ -54,8 +56,26 @@ class DMP(nn.Module):
     (g − x₀) is dropped, which avoids the known sign flip of the forcing term when goal
     learning moves g across x₀; ``"goal-start"`` (the paper's form) is the default.
 
-    Roll-outs sample T = round(duration / dt) instants t_i = i Δt (the end instant is not a
-    sample) and are exact for the spring–damper part (see :mod:`torchdmp.integrator`).
+    **Ending at the goal, at rest.** The paper relies on "at the end of the movement x = g"
+    and on zero-velocity boundaries between the primitives of a sequence. With Eq. 2 taken
+    literally that does not hold: the factor s has only decayed to s(T) = 0.01 at the end,
+    and it decays three times slower than the spring settles, so a primitive with θ ~ N(0, 2²)
+    (κ = αβ) ends up to 9 cm from g and still moving at 0.7 m/s. By default
+    (``forcing_end="vanish"``) the factor s is replaced by the gate
+    γ(s) = (s − s_T)/(1 − s_T) ≥ 0, which reaches exactly zero at the end of the movement
+    (:func:`~torchdmp.phase.forcing_gate`), and the roll-out continues for a settling phase of
+    ``settling_time`` seconds in which only the critically damped spring acts: the remaining
+    gap y then decays as (y + (ẏ + ω y) t) e^{−ωt}, ω = √(αβ)/τ. The default τ/2 is
+    ωt = 6.25 for the default gains, a factor (1 + 6.25) e^{−6.25} = 1.4 %, which closes the
+    gap to < 1 mm and < 1 cm/s for θ up to N(0, 2²) at κ = αβ in both amplitude modes and
+    τ ≥ 1 s (the gap does not depend on τ, the end speed scales with 1/τ;
+    ``tests/test_dmp.py`` checks it over random θ). Timing keeps its meaning: the forcing
+    acts over [0, duration] exactly as before; the settling samples are appended.
+    ``forcing_end="decay", settling_time=0`` is Eq. 2 literally.
+
+    Roll-outs sample T = round((duration + settling_time) / dt) instants t_i = i Δt (the end
+    instant is not a sample) and are exact for the spring–damper part (see
+    :mod:`torchdmp.integrator`).
 
     Args:
         n_dims: number of transformation systems (e.g. 3 for an end-effector position).
@@ -76,6 +96,10 @@ class DMP(nn.Module):
             κ = αβ makes θ dimensionless (a displacement relative to the amplitude g − x₀, as
             in Pastor et al. 2009, where the forcing term is scaled by the spring constant);
             the paper's exploration Σ^θ = 1 and R = 10⁻⁶ I fit that scaling.
+        forcing_end: ``"vanish"`` (default: the forcing is gated to zero at t = duration)
+            or ``"decay"`` (Eq. 2 literally: it decays with s but never vanishes).
+        settling_time: seconds appended after the movement in which the spring brings x to
+            g at rest (default τ/2; see above).
         dtype, device: of the parameters and buffers.
 
     Example:
@@ -83,7 +107,9 @@ class DMP(nn.Module):
         >>> out = dmp()                      # positions (T, 2)
         >>> noisy = dmp.theta + torch.randn(8, 2, 10)
         >>> dmp(theta=noisy).positions.shape  # eight roll-outs in one call
-        torch.Size([8, 100, 2])
+        torch.Size([8, 150, 2])
+        >>> dmp.movement_samples, dmp.n_samples  # 1 s of movement, then 0.5 s of settling
+        (100, 150)
     """
 
     theta: nn.Parameter
@@ -108,6 +134,8 @@ class DMP(nn.Module):
         goal: torch.Tensor | list[float] | None = None,
         amplitude: Amplitude = "goal-start",
         forcing_gain: float = 1.0,
+        forcing_end: ForcingEnd = "vanish",
+        settling_time: float | None = None,
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
     ) -> None:
@@ -128,11 +156,21 @@ class DMP(nn.Module):
             )
         self.amplitude: Amplitude = amplitude
         self.forcing_gain = _checks.positive_float("forcing_gain", forcing_gain)
-        n_samples = round(self.duration / self.dt)
-        if n_samples < 2:
+        if forcing_end not in ("vanish", "decay"):
+            raise InvalidArgumentError(
+                f"forcing_end must be 'vanish' or 'decay', got {forcing_end!r}"
+            )
+        self.forcing_end: ForcingEnd = forcing_end
+        self.settling_time = _checks.nonnegative_float(
+            "settling_time", 0.5 * self.tau if settling_time is None else settling_time
+        )
+        movement_samples = round(self.duration / self.dt)
+        if movement_samples < 2:
             raise InvalidArgumentError(
                 f"dt must be at most duration / 2, got dt={dt} for duration={duration}"
             )
+        self.movement_samples = movement_samples
+        n_samples = round((self.duration + self.settling_time) / self.dt)
         self.n_samples = n_samples
 
         factory = {"dtype": dtype or torch.get_default_dtype(), "device": device}
@@ -171,6 +209,9 @@ class DMP(nn.Module):
         centres = _basis_argument("centres", centres, default_c, n_basis)
         widths = _basis_argument("widths", widths, default_h, n_basis)
         act = phase_mod.kernels(s, centres, widths)
+        basis = self._normalised_basis(time, s, act)
+        # the activations PI² uses (Eq. 8, 11): zero where the forcing term is switched off
+        act = torch.where((basis != 0).any(-1, keepdim=True), act, 0.0)
         self._steps = steps
         for name, value in {
             "time": time,
@@ -178,18 +219,30 @@ class DMP(nn.Module):
             "centres": centres,
             "widths": widths,
             "activations": act,
-            "basis": phase_mod.normalised_basis(s, act),
+            "basis": basis,
             "_free": kernels.free,
-            "_forced_basis": kernels.forced @ phase_mod.normalised_basis(s, act),
+            "_forced_basis": kernels.forced @ basis,
         }.items():
             self.register_buffer(name, value.to(**factory), persistent=False)
+
+    def _normalised_basis(
+        self, time: torch.Tensor, s: torch.Tensor, act: torch.Tensor
+    ) -> torch.Tensor:
+        """Eq. 2 without the amplitude at ``time``: w s / Σw, or with the end gate (T, B)."""
+        if self.forcing_end == "decay":
+            return phase_mod.normalised_basis(s, act)
+        final = math.exp(-self.alpha_phase * self.duration / self.tau)  # s_T
+        gate = phase_mod.forcing_gate(s, final)
+        gate = torch.where(time < self.duration - 1e-9 * self.dt, gate, 0.0)
+        return phase_mod.normalised_basis(s, act, gate)
 
     def extra_repr(self) -> str:
         return (
             f"n_dims={self.n_dims}, n_basis={self.n_basis}, duration={self.duration}, "
             f"dt={self.dt}, alpha={self.alpha}, beta={self.beta}, "
             f"alpha_phase={self.alpha_phase:.4g}, tau={self.tau}, amplitude={self.amplitude!r}, "
-            f"forcing_gain={self.forcing_gain:.4g}"
+            f"forcing_gain={self.forcing_gain:.4g}, forcing_end={self.forcing_end!r}, "
+            f"settling_time={self.settling_time:.4g}"
         )
 
     # ------------------------------------------------------------------ roll-out
@@ -380,7 +433,7 @@ class DMP(nn.Module):
         time = torch.arange(demo.shape[0], dtype=demo.dtype, device=demo.device) * step
         s = phase_mod.phase(time, self.alpha_phase, tau)
         act = phase_mod.kernels(s, self.centres, self.widths)
-        basis = phase_mod.normalised_basis(s, act)  # (T_demo, B)
+        basis = self._normalised_basis(time, s, act)  # (T_demo, B)
         amp = self.forcing_gain * (torch.ones_like(g) if self.amplitude == "none" else g - x0)
         usable = amp.abs() > 1e-12
         scaled = torch.where(usable, target / torch.where(usable, amp, 1.0), 0.0)

@@ -11,6 +11,20 @@ Gaussian kernels in phase (Eq. 3) and the normalised basis of Eq. 2:
 The centres c_j are the phase at times evenly spaced over the movement, and the widths come
 from the spacing of neighbouring centres, h_j = 1 / (0.55 Δc_j)², as in the reference
 implementations of the paper's lab.
+
+End of the forcing term. Eq. 2's factor s makes the forcing decay with the phase, but it
+does not vanish: at the end of the movement s(T) = 0.01 still weights it by 1 %, and the phase
+decays with the time constant τ/α_s = 0.22 τ, three times slower than the spring–damper
+settles (1/ω = 2τ/α = 0.08 τ). A primitive therefore ends away from its goal and still moving
+(up to 9 cm and 0.7 m/s for θ ~ N(0, 2²) with κ = αβ). With ``forcing_end="vanish"`` the
+factor s is replaced by the gate
+
+    γ(s) = (s − s_T) / (1 − s_T)  for s > s_T,   0 afterwards,   s_T = s(T),
+
+which equals 1 at the start like s, stays within s_T of s (1 % of the initial weight), and
+reaches exactly zero at the end of the movement, continuously (so ẍ is continuous). After
+that only the critically damped spring acts and the remaining gap decays as
+(1 + ωt) e^{−ωt}; see :class:`torchdmp.DMP`'s ``settling_time``.
 """
 
 from __future__ import annotations
@@ -57,6 +71,18 @@ def kernels(s: torch.Tensor, centres: torch.Tensor, widths: torch.Tensor) -> tor
     return torch.exp(-0.5 * widths * (s[:, None] - centres) ** 2)
 
 
-def normalised_basis(s: torch.Tensor, activations: torch.Tensor) -> torch.Tensor:
-    """Basis of Eq. 2 without the amplitude factor: w_j(s) s / Σ_k w_k(s). (T, n_basis)."""
-    return activations * (s / activations.sum(-1))[:, None]
+def forcing_gate(s: torch.Tensor, final_phase: float) -> torch.Tensor:
+    """γ(s) = (s − s_T) / (1 − s_T) for s > s_T, else 0: Eq. 2's factor s shifted so that the
+    forcing term vanishes at the end of the movement, where s = s_T. Shape follows ``s``."""
+    return ((s - final_phase) / (1.0 - final_phase)).clamp_min(0.0)
+
+
+def normalised_basis(
+    s: torch.Tensor, activations: torch.Tensor, gate: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Basis of Eq. 2 without the amplitude factor: w_j(s) s / Σ_k w_k(s), (T, n_basis).
+
+    With ``gate`` (T,), the factor s is replaced by it (see :func:`forcing_gate`).
+    """
+    factor = s if gate is None else gate
+    return activations * (factor / activations.sum(-1))[:, None]

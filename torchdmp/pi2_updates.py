@@ -20,10 +20,13 @@ def projected_noise_coefficients(noise: torch.Tensor, activations: torch.Tensor)
     M_t ε = a_t w_t is the projection of Eq. 8 for R = r I. The scalar factor s/Σw (T,) and
     the amplitude (g − x₀) of the basis g_t cancel in M_t, so the kernel activations w_t can
     stand in for g_t. Computed as one matrix product over all roll-outs and dimensions.
+    Where no kernel is active (w_t = 0: the settling phase after the forcing has vanished,
+    where θ has no effect) M_t = 0 and so a_t = 0.
     """
     k, d, b = noise.shape
     norm = (activations * activations).sum(-1)  # (T,)
-    flat = noise.reshape(k * d, b) @ (activations / norm[:, None]).T  # (K·D, T)
+    inverse = torch.where(norm > 0, 1.0 / norm.clamp_min(torch.finfo(norm.dtype).tiny), 0.0)
+    flat = noise.reshape(k * d, b) @ (activations * inverse[:, None]).T  # (K·D, T)
     return flat.reshape(k, d, -1)
 
 

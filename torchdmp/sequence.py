@@ -143,3 +143,30 @@ class DMPSequence(nn.Module):
                 )
             return list(value)
         return [value] * len(self.primitives)
+
+
+def end_errors(
+    sequence: DMPSequence, rollout: SequenceRollout, dims: slice | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """How far each primitive ends from its goal, and how fast it still moves there.
+
+    The next primitive starts at rest at g_d, so these are the jump in position and in
+    velocity at each boundary of the concatenated path (and, for the last primitive, how
+    far the sequence ends from its goal).
+
+    Args:
+        sequence: the sequence that produced ``rollout`` (its goals may be batched).
+        rollout: its roll-out, (*batch, T_d, n_dims) per primitive.
+        dims: the dimensions to measure (default all), e.g. ``slice(0, 3)`` for a position.
+
+    Returns:
+        ``(gap, speed)``, each (*batch, D): |x_d(T_d) − g_d| and |ẋ_d(T_d)| at the last sample.
+    """
+    dims = slice(None) if dims is None else dims
+    gaps, speeds = [], []
+    for dmp, out in zip(sequence.primitives, rollout.primitives, strict=True):
+        last = out.positions[..., -1, dims]
+        gaps.append((last - dmp.goal.detach()[..., dims]).norm(dim=-1))
+        speeds.append(out.velocities[..., -1, dims].norm(dim=-1))
+    return torch.stack(gaps, -1), torch.stack(speeds, -1)
+

@@ -97,13 +97,9 @@ def test_a_roll_out_that_cannot_be_executed_costs_a_finite_maximum() -> None:
     assert tot[1].item() == pytest.approx(tot[0].item() - 0.01 + fail, rel=1e-9)
 
 
-@pytest.fixture(scope="module")
-def geometry_up() -> SceneGeometry:
-    return SceneGeometry("up")
-
-
-def test_coupling_pushes_the_held_object_away_and_spares_the_placement_shelf(geometry_up) -> None:
-    g = geometry_up
+def test_coupling_pushes_the_held_object_away_and_spares_the_placement_shelf() -> None:
+    """v0.1's reading of footnote 2 (``exempt_tops="target"``), hand-computed values."""
+    g = SceneGeometry("up", exempt_tops="target")
     field = AvoidanceField()
     offset = torch.tensor([0.15], dtype=F64)  # grasped at mid-height
     coupling = avoidance_coupling(g, offset, field)
@@ -118,7 +114,7 @@ def test_coupling_pushes_the_held_object_away_and_spares_the_placement_shelf(geo
     x[0, 2] = g.target_top + 0.01 + 0.15
     assert coupling(0.0, x, torch.zeros_like(x)).abs().max() == 0
     # the same pose over the centre shelf when moving down: that top is avoided
-    down = SceneGeometry("down")
+    down = SceneGeometry("down", exempt_tops="target")
     x[0, 2] = down.source_top + 0.01 + 0.15
     c = avoidance_coupling(down, offset, field)(0.0, x, torch.zeros_like(x))
     assert c[0, 2].item() == pytest.approx(30 * 0.14 / 3)
@@ -127,6 +123,47 @@ def test_coupling_pushes_the_held_object_away_and_spares_the_placement_shelf(geo
     x[0, 1:3] = torch.tensor([front - g.radius - 0.05, g.target_top - 0.10], dtype=F64)
     c = coupling(0.0, x, torch.zeros_like(x))
     assert c[0, 1].item() == pytest.approx(-30 * 0.10)
+
+
+@pytest.mark.parametrize("direction", ["up", "down"])
+def test_no_top_face_is_avoided_while_the_object_is_above_it(direction: str) -> None:
+    """Footnote 2 as the default reading: at the start only the shelf *above* acts (the
+    object rests on the centre shelf), pushing down, its z divided by 3."""
+    g = SceneGeometry(direction)
+    assert PickAndPlaceConfig().exempt_tops == "all" and bool(g.exempt.all())
+    field = AvoidanceField()
+    offset = torch.tensor([0.15], dtype=F64)
+    coupling = avoidance_coupling(g, offset, field)
+    y_in = g.scene.cylinder_initial_position[1]
+    x = torch.tensor([[0.0, y_in, g.source_top + 0.15, 0.0, 2.0, 2.0, 2.0]], dtype=F64)
+    c = coupling(0.0, x, torch.zeros_like(x))
+    # the upper shelf's underside is 3 cm above the 0.30 m object's top
+    above = g.scene.shelves[g.source + 1]
+    gap = (above.centre[2] - above.half_size[2]) - (g.source_top + g.height)
+    assert gap == pytest.approx(0.03)
+    torch.testing.assert_close(
+        c[0, :3], torch.tensor([0.0, 0.0, -30 * (0.15 - gap) / 3], dtype=F64)
+    )
+    # set down on the lower shelf (moving down): its top is exempt, the centre shelf's
+    # underside is 3 cm above the object and acts; on the upper shelf (moving up) nothing
+    x[0, 2] = g.target_top + 0.15
+    c = coupling(0.0, x, torch.zeros_like(x))
+    expected = 0.0 if direction == "up" else -30 * 0.12 / 3
+    assert c[0, 2].item() == pytest.approx(expected)
+    # the front edge is still avoided: 5 cm in front of the centre shelf, beside it
+    x[0, 1:3] = torch.tensor([g.scene.front_y - g.radius - 0.05, g.source_top - 0.10])
+    assert coupling(0.0, x, torch.zeros_like(x))[0, 1].item() == pytest.approx(-30 * 0.10)
+
+
+def test_the_field_stops_when_the_object_is_released() -> None:
+    g = SceneGeometry("up")
+    offset = torch.tensor([0.15], dtype=F64)
+    coupling = avoidance_coupling(g, offset, AvoidanceField(), until=1.9)
+    y_in = g.scene.cylinder_initial_position[1]
+    x = torch.tensor([[0.0, y_in, g.source_top + 0.15, 0.0, 2.0, 2.0, 2.0]], dtype=F64)
+    assert coupling(1.8, x, torch.zeros_like(x)).abs().max() > 1.0
+    assert coupling(1.9, x, torch.zeros_like(x)).abs().max() == 0
+    assert coupling(3.0, x, torch.zeros_like(x)).abs().max() == 0
 
 
 def test_bad_configuration_is_refused() -> None:
