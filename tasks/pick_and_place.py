@@ -53,6 +53,10 @@ class PickAndPlaceConfig(ConfigMixin):
         grasp_clearance: the demonstrated grasp site stops this far (m) in front of the
             cylinder's axis, so that goal exploration toward the back rarely pushes it (ours).
         release_time: when the release starts, seconds into DMP 2 (ours).
+        release_duration: how long the demonstrated hand takes to open (s) (ours). 1 s: with
+            0.5 s the opening fingers flicked the set-down cylinder sideways, and it toppled in
+            6 of 25 learned sessions although it stood on the shelf at rest (measured: the
+            same learned paths with a 1 s opening leave 4 of those 6 standing).
         n_rollouts, n_updates, sigma_shape, sigma_goal, decay, eliteness: PI² (paper:
             K = 5, Σθ = 1.0 γ^u, Σg = 0.02 γ^u, γ = 0.9).
         grasp_weight: the 4 of 4 G(t); acceleration_divisor: the 250 of |ẍ|/250.
@@ -77,13 +81,14 @@ class PickAndPlaceConfig(ConfigMixin):
 
     direction: str = "up"
     reach_duration: float = 1.5
-    transport_duration: float = 2.5
+    transport_duration: float = 3.0
     dt: float = 1.0 / 300.0
     n_basis: int = 20
     forcing_gain: float = 25.0 * 6.25 * 0.1
     grasp_height: float = 0.15
     grasp_clearance: float = 0.01
     release_time: float = 1.9
+    release_duration: float = 1.0
     n_rollouts: int = 5
     n_updates: int = 12
     sigma_shape: float = 1.0
@@ -116,6 +121,12 @@ class PickAndPlaceConfig(ConfigMixin):
             raise InvalidArgumentError(
                 f"release_time must lie inside DMP 2's duration (0, {self.transport_duration}), "
                 f"got {self.release_time}"
+            )
+        if not 0.0 < self.release_duration <= self.transport_duration - self.release_time:
+            raise InvalidArgumentError(
+                "release_duration must be > 0 and end within DMP 2's duration "
+                f"(at most {self.transport_duration - self.release_time:.3g} s), "
+                f"got {self.release_duration}"
             )
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
@@ -273,9 +284,9 @@ def demonstration(config: PickAndPlaceConfig, geometry: SceneGeometry):
         Segment("move", (x, y_out, z_place + clear), hc, 0.6),
         Segment("insert", (x, y_in, z_place + clear), hc, 0.4),
         Segment("set_down", (x, y_in, z_place), hc, config.release_time - 1.6),
-        Segment("release", (x, y_in, z_place), ho, 0.5),
+        Segment("release", (x, y_in, z_place), ho, config.release_duration),
     ]
-    rest = config.transport_duration - config.release_time - 0.5
+    rest = config.transport_duration - config.release_time - config.release_duration
     if rest > 0:
         transport_moves.append(Segment("still", (x, y_in, z_place), ho, rest))
     transport = compose((x, y_in, z_grasp), hc, transport_moves, config.dt)
@@ -564,7 +575,6 @@ class PickAndPlaceTask:
 
 def _member(goal: torch.Tensor, index: int) -> torch.Tensor:
     return goal[index] if goal.dim() == 2 else goal
-
 
 
 def draw_side_view(ax, geometry: SceneGeometry, paths, title: str, object_lines: bool = True):

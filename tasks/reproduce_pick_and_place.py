@@ -148,8 +148,7 @@ def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
         }
         total = sum(sum(v) for v in entry["components"].values())
         entry["component_shares"] = {
-            c: sum(v) / total if total > 0 else float("nan")
-            for c, v in entry["components"].items()
+            c: sum(v) / total if total > 0 else float("nan") for c, v in entry["components"].items()
         }
         out["experiments"][name] = entry
     out["boundary"] = {

@@ -169,4 +169,3 @@ def end_errors(
         gaps.append((last - dmp.goal.detach()[..., dims]).norm(dim=-1))
         speeds.append(out.velocities[..., -1, dims].norm(dim=-1))
     return torch.stack(gaps, -1), torch.stack(speeds, -1)
-
