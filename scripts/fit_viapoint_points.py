@@ -72,7 +72,7 @@ def totals(points, seeds) -> dict[str, float]:
     from torchdmp.tasks.viapoint import ViapointConfig, initial_cost
 
     z = 0.3
-    start, sub, end = (tuple(float(v) for v in points[i : i + 2]) + (z,) for i in (0, 2, 4))
+    start, sub, end = ((float(points[i]), float(points[i + 1]), z) for i in (0, 2, 4))
     base = ViapointConfig(start=start, subgoal=sub, end=end)
     out = {"initial": initial_cost(base)}
     for strategy in STRATEGIES:
