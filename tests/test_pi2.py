@@ -33,6 +33,7 @@ def hand_eliteness(s: np.ndarray, h: float = 10.0) -> np.ndarray:
     return e / e.sum()
 
 
+@pytest.mark.filterwarnings("ignore:strategy 'greedy'")  # greedy without shape noise
 @pytest.mark.parametrize("strategy", ["hierarchical", "greedy"])
 def test_goal_weights_follow_eq_14_and_eq_20_21(strategy: str) -> None:
     seq = three_primitives()
@@ -207,7 +208,7 @@ def test_misuse_raises_clear_errors() -> None:
     with pytest.raises(InvalidArgumentError, match="role"):
         PI2([{"params": [dmp.theta]}], n_rollouts=4)
     with pytest.raises(InvalidArgumentError, match="activations"):
-        PI2([{"params": [dmp.theta], "role": "shape"}], n_rollouts=4)
+        PI2([{"params": [dmp.theta], "role": "shape", "primitive": 0, "sigma": 1.0}], n_rollouts=4)
     with pytest.raises(InvalidArgumentError, match="sigma"):
         PI2(dmp.pi2_groups(torch.ones(5), 0.1), n_rollouts=4)
     with pytest.raises(InvalidArgumentError, match="sigma"):

@@ -13,6 +13,8 @@ from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
 
 def positive_float(name: str, value: float) -> float:
     """Return ``value`` as a float, or raise if it is not a finite number > 0."""
+    if isinstance(value, bool):
+        raise InvalidArgumentError(f"{name} must be a positive number, got {value!r}")
     try:
         out = float(value)
     except (TypeError, ValueError):
@@ -24,6 +26,8 @@ def positive_float(name: str, value: float) -> float:
 
 def nonnegative_float(name: str, value: float) -> float:
     """Return ``value`` as a float, or raise if it is not a finite number >= 0."""
+    if isinstance(value, bool):
+        raise InvalidArgumentError(f"{name} must be a number >= 0, got {value!r}")
     try:
         out = float(value)
     except (TypeError, ValueError):
@@ -40,6 +44,28 @@ def positive_int(name: str, value: int, minimum: int = 1) -> int:
     out = int(value)
     if out < minimum:
         raise InvalidArgumentError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return out
+
+
+def unit_interval(name: str, value: float) -> float:
+    """Return ``value`` as a float, or raise if it is not a number in (0, 1]."""
+    out = positive_float(name, value)
+    if out > 1.0:
+        raise InvalidArgumentError(f"{name} must be a number in (0, 1], got {value!r}")
+    return out
+
+
+def seed(name: str, value: object) -> int | None:
+    """Return ``value`` as an int, or raise if it is neither None nor an integer in [0, 2⁶⁴)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InvalidArgumentError(
+            f"{name} must be None or an integer in [0, 2**64), got {value!r}"
+        )
+    out = int(value)
+    if not 0 <= out < 2**64:
+        raise InvalidArgumentError(f"{name} must be an integer in [0, 2**64), got {value!r}")
     return out
 
 

@@ -30,3 +30,15 @@ class SimulationError(TorchDMPError, RuntimeError):
 
 class UnreachableError(TorchDMPError, ValueError):
     """A task-space target lies outside the robot's reachable workspace."""
+
+
+class CheckpointError(TorchDMPError, RuntimeError):
+    """A checkpoint cannot be read, or belongs to a run with other settings.
+
+    The message names the file and the way out (start the session afresh or move the file
+    aside).
+    """
+
+
+class TorchDMPWarning(UserWarning):
+    """A setting that works but is probably not what was meant, or a step that was skipped."""

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Sequence
+import numbers
+import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -12,7 +14,12 @@ from torch.optim import Optimizer
 
 from torchdmp import _checks
 from torchdmp import pi2_updates as upd
-from torchdmp.exceptions import ExplorationError, InvalidArgumentError, NonFiniteError
+from torchdmp.exceptions import (
+    ExplorationError,
+    InvalidArgumentError,
+    NonFiniteError,
+    TorchDMPWarning,
+)
 
 Strategy = Literal["shape", "goal", "greedy", "hierarchical"]
 
@@ -24,8 +31,22 @@ STRATEGIES: dict[str, tuple[bool, bool, str]] = {
     "hierarchical": (True, True, "subsequent"),
 }
 
+#: keys a PI2 parameter group may hold
+GROUP_KEYS = ("params", "role", "primitive", "sigma", "activations", "decay", "control_cost")
 
-@dataclass(frozen=True)
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def _fmt_sigma(sigma: torch.Tensor) -> str:
+    values = sigma.tolist()
+    if len(set(values)) == 1:
+        return _fmt(values[0])
+    return "[" + ", ".join(_fmt(v) for v in values) + "]"
+
+
+@dataclass(frozen=True, repr=False)
 class PI2Result:
     """What one :meth:`PI2.step` saw and did.
 
@@ -37,6 +58,9 @@ class PI2Result:
         effective_sample_size: (D,) 1/Σ_k P², of the t = 0 weights.
         n_invalid: roll-outs with a non-finite cost (given weight 0).
         sigma: exploration standard deviation of each parameter group during this sample.
+        skipped: True when fewer than ``min_valid`` roll-outs had a finite cost, so no update
+            was made (parameters, σ and the update counter unchanged); the weights are those
+            the update would have used.
     """
 
     costs: torch.Tensor
@@ -46,6 +70,23 @@ class PI2Result:
     effective_sample_size: torch.Tensor
     n_invalid: int
     sigma: tuple[torch.Tensor, ...]
+    skipped: bool = False
+
+    def __repr__(self) -> str:
+        k, d = self.costs.shape
+        finite = self.total_costs[torch.isfinite(self.total_costs)]
+        if finite.numel():
+            costs = (
+                f"min {_fmt(finite.min().item())}, mean {_fmt(finite.mean().item())}, "
+                f"max {_fmt(finite.max().item())}"
+            )
+        else:
+            costs = "none finite"
+        ess = ", ".join(_fmt(v) for v in self.effective_sample_size.tolist())
+        return (
+            f"PI2Result(K={k}, D={d}, total_costs: {costs}, n_invalid={self.n_invalid}, "
+            f"effective_sample_size=[{ess}], skipped={self.skipped})"
+        )
 
 
 class PI2(Optimizer):
@@ -93,6 +134,20 @@ class PI2(Optimizer):
     :class:`~torchdmp.exceptions.NonFiniteError` is raised and nothing changes. A step
     whose update would make a parameter non-finite raises the same error, parameters intact.
 
+    **Too few valid roll-outs.** With fewer than ``min_valid`` finite roll-outs (but at
+    least one), the weights would put everything on one or two noisy samples (with one
+    valid roll-out, its raw noise would become the update). The step is then *skipped*:
+    parameters unchanged, a :class:`~torchdmp.exceptions.TorchDMPWarning`, and
+    ``PI2Result.skipped`` is True. A skipped step consumes its sample but is not an update:
+    :attr:`updates` (the u of σ γ^u) does not advance, so the next sample explores with the
+    same σ; :attr:`skipped_steps` counts them. ``min_valid=1`` keeps every step.
+
+    **Saved states.** :meth:`load_state_dict` restores the update counter, the random
+    generator and each group's ``sigma``, ``decay`` and ``control_cost`` (the latter as
+    ``torch.optim`` restores hyper-parameters). The optimizer-wide settings K,
+    ``strategy``, ``eliteness`` and ``min_valid`` are *not* overridden by a saved state:
+    they must equal the constructor's, otherwise the load fails, naming each difference.
+
     Args:
         params: parameter groups, best made by :meth:`DMP.pi2_groups` or
             :meth:`DMPSequence.pi2_groups`. Each group holds one parameter and the keys
@@ -105,17 +160,36 @@ class PI2(Optimizer):
         decay: default γ, σ_u = σ γ^u.
         eliteness: h of Eq. 9's normalisation (default 10).
         control_cost: default r of R = r I.
-        seed: seed of the optimizer's own random generator (default: drawn from torch).
+        seed: seed of the optimizer's own random generator, an integer in [0, 2⁶⁴)
+            (default: drawn from torch).
+        min_valid: fewest roll-outs with a finite cost for an update to be made (default 2,
+            at most K); below it the step is skipped (see above).
 
-    Example:
-        >>> seq = DMPSequence([DMP(3, goal=[0.5, 0.5, 0.0]), DMP(3, goal=[1.0, 0.0, 0.0])])
-        >>> opt = PI2(seq.pi2_groups(sigma_shape=1.0, sigma_goal=[0.02, 0.0]),
+    Example: two 2-D DMPs in sequence learn to pass (0.5, 0.8) at the end of the first; the
+    subgoal g₁ is learned, the final goal stays fixed.
+
+        >>> import torch
+        >>> from torchdmp import DMP, PI2, DMPSequence
+        >>> seq = DMPSequence([
+        ...     DMP(2, 5, duration=0.5, start=[0.0, 0.0], goal=[0.5, 0.5]),
+        ...     DMP(2, 5, duration=0.5, start=[0.5, 0.5], goal=[1.0, 1.0]),
+        ... ])
+        >>> opt = PI2(seq.pi2_groups(sigma_shape=1.0, sigma_goal=[0.05, 0.0]),
         ...           n_rollouts=8, strategy="hierarchical", decay=0.95, seed=0)
-        >>> for update in range(40):
+        >>> target = torch.tensor([0.5, 0.8])
+        >>> def task_cost(rollout):  # (K, D = 2, T) immediate costs
+        ...     acc = torch.stack([(p.accelerations ** 2).sum(-1) for p in rollout.primitives], 1)
+        ...     cost = 1e-4 * acc
+        ...     cost[:, 0, -1] += 100 * (rollout[0].positions[:, -1] - target).norm(dim=-1)
+        ...     return cost
+        >>> for update in range(30):
         ...     with opt.explore():
-        ...         rollout = seq()                     # (K, T, 3) per primitive
-        ...     immediate = task_cost(rollout)          # (K, 2, T)
-        ...     opt.step(immediate)
+        ...         rollout = seq()                  # K = 8 noisy roll-outs in one call
+        ...     result = opt.step(task_cost(rollout))
+        >>> opt.updates
+        30
+        >>> bool((seq[0].goal.detach() - target).norm() < 0.2)
+        True
     """
 
     def __init__(
@@ -128,92 +202,263 @@ class PI2(Optimizer):
         eliteness: float = 10.0,
         control_cost: float = 0.0,
         seed: int | None = None,
+        min_valid: int = 2,
     ) -> None:
         self.n_rollouts = _checks.positive_int("n_rollouts", n_rollouts, minimum=2)
-        if strategy not in STRATEGIES:
+        if not isinstance(strategy, str) or strategy not in STRATEGIES:
             raise InvalidArgumentError(
                 f"strategy must be one of {sorted(STRATEGIES)}, got {strategy!r}"
             )
         self.strategy: Strategy = strategy
         self.eliteness = _checks.positive_float("eliteness", eliteness)
-        decay = _checks.positive_float("decay", decay)
-        if decay > 1.0:
-            raise InvalidArgumentError(f"decay must be in (0, 1], got {decay}")
+        self.min_valid = _checks.positive_int("min_valid", min_valid)
+        if self.min_valid > self.n_rollouts:
+            raise InvalidArgumentError(
+                f"min_valid must be at most n_rollouts ({self.n_rollouts}), got {min_valid!r}"
+            )
         defaults = {
-            "decay": decay,
+            "decay": _checks.unit_interval("decay", decay),
             "control_cost": _checks.nonnegative_float("control_cost", control_cost),
         }
+        seed = _checks.seed("seed", seed)
         self._generator = torch.Generator()
-        self._generator.manual_seed(int(torch.seed() if seed is None else seed))
+        self._generator.manual_seed(torch.seed() if seed is None else seed)
         self._updates = 0
+        self._skipped = 0
         self._pending: list[torch.Tensor] | None = None
         self._exploring = False
-        super().__init__(params, defaults)
+        super().__init__(self._group_list(params), defaults)
+        self._check_group_set()
+
+    @staticmethod
+    def _group_list(params: Any) -> list:
+        """``params`` as a non-empty list (of groups or tensors), with a clear error."""
+        if isinstance(params, torch.Tensor | Mapping | str) or not isinstance(params, Iterable):
+            raise InvalidArgumentError(
+                "params must be a list of parameter groups (dicts, e.g. from "
+                f"DMP.pi2_groups()), got {type(params).__name__}"
+            )
+        out = list(params)
+        if not out:
+            raise InvalidArgumentError("params must hold at least one parameter group, got none")
+        if not all(isinstance(g, Mapping) for g in out):
+            raise InvalidArgumentError(
+                "params must be a list of parameter groups (dicts with 'params', 'role', "
+                "'primitive' and 'sigma', e.g. from DMP.pi2_groups()), got "
+                f"{[type(g).__name__ for g in out]}"
+            )
+        return out
+
+    def _check_group_set(self) -> None:
+        """Settings that depend on all groups together: primitive indices, what the strategy
+        explores."""
+        prims = sorted({g["primitive"] for g in self.param_groups})
+        if prims != list(range(len(prims))):
+            raise InvalidArgumentError(
+                f"group 'primitive' indices must be 0 … D−1 without gaps, got {prims}"
+            )
+        explores_shape, explores_goal, _ = STRATEGIES[self.strategy]
+
+        def moving(role: str) -> bool:
+            return any(
+                g["role"] == role and bool((g["sigma"] > 0).any()) for g in self.param_groups
+            )
+
+        shape, goal = explores_shape and moving("shape"), explores_goal and moving("goal")
+        explored = [r for r, e in (("shape", explores_shape), ("goal", explores_goal)) if e]
+        if not (shape or goal):
+            raise InvalidArgumentError(
+                f"strategy {self.strategy!r} explores {' and '.join(explored)} groups, but no "
+                f"such group has a sigma > 0: nothing would be learned; give them a sigma > 0 "
+                "or choose another strategy"
+            )
+        if explores_goal and not goal and self.strategy in ("greedy", "hierarchical"):
+            warnings.warn(
+                f"strategy {self.strategy!r}: every goal group has sigma 0, so the goals stay "
+                "fixed and only the shapes are learned (the same as strategy 'shape')",
+                TorchDMPWarning,
+                stacklevel=3,
+            )
+        if explores_shape and not shape and self.strategy == "greedy":
+            warnings.warn(
+                "strategy 'greedy': every shape group has sigma 0, so the shapes stay fixed "
+                "and only the goals are learned (the same as strategy 'goal')",
+                TorchDMPWarning,
+                stacklevel=3,
+            )
 
     # ------------------------------------------------------------------ groups
     def add_param_group(self, param_group: dict[str, Any]) -> None:
-        """Add a group after checking its keys (see the class docstring)."""
+        """Add a group after checking its keys and values (see the class docstring)."""
+        index = len(getattr(self, "param_groups", []))
+        where = f"parameter group {index}"
+        if not isinstance(param_group, Mapping):
+            raise InvalidArgumentError(f"{where} must be a dict, got {type(param_group).__name__}")
         group = dict(param_group)
-        params = group["params"]
-        params = [params] if isinstance(params, torch.Tensor) else list(params)
-        if len(params) != 1:
+        unknown = sorted(str(k) for k in group if k not in GROUP_KEYS)
+        if unknown:
             raise InvalidArgumentError(
-                f"each PI2 parameter group must hold exactly one parameter, got {len(params)}"
+                f"{where} has unknown keys {unknown}; a PI2 group may hold {list(GROUP_KEYS)}"
             )
+        for key, meaning in (
+            ("params", "one tensor"),
+            ("role", "'shape' or 'goal'"),
+            ("primitive", "the index d >= 0 of its primitive"),
+            ("sigma", "the exploration standard deviation, a number or one per dimension"),
+        ):
+            if key not in group:
+                raise InvalidArgumentError(f"{where} has no {key!r} key ({meaning})")
+        params = group["params"]
+        params = [params] if isinstance(params, torch.Tensor) else params
+        if not isinstance(params, list | tuple) or len(params) != 1:
+            got = len(params) if isinstance(params, list | tuple) else type(params).__name__
+            raise InvalidArgumentError(f"{where}: 'params' must hold exactly one tensor, got {got}")
         p = params[0]
-        role = group.get("role")
+        if not isinstance(p, torch.Tensor) or not p.is_floating_point():
+            raise InvalidArgumentError(
+                f"{where}: 'params' must hold a floating-point tensor, got "
+                f"{getattr(p, 'dtype', type(p).__name__)}"
+            )
+        if not p.is_leaf:
+            raise InvalidArgumentError(
+                f"{where}: 'params' must hold a leaf tensor (an nn.Parameter), not a computed one"
+            )
+        role = group["role"]
         if role not in ("shape", "goal"):
-            raise InvalidArgumentError(f"group 'role' must be 'shape' or 'goal', got {role!r}")
-        primitive = group.get("primitive", 0)
-        if isinstance(primitive, bool) or not isinstance(primitive, int) or primitive < 0:
-            raise InvalidArgumentError(f"group 'primitive' must be an int >= 0, got {primitive!r}")
+            raise InvalidArgumentError(f"{where}: 'role' must be 'shape' or 'goal', got {role!r}")
+        primitive = group["primitive"]
+        if isinstance(primitive, bool) or not isinstance(primitive, numbers.Integral):
+            raise InvalidArgumentError(
+                f"{where}: 'primitive' must be an int >= 0, got {primitive!r}"
+            )
+        if primitive < 0:
+            raise InvalidArgumentError(
+                f"{where}: 'primitive' must be an int >= 0, got {primitive!r}"
+            )
+        group["primitive"] = primitive = int(primitive)
         if role == "shape":
             if p.dim() != 2:
                 raise InvalidArgumentError(
-                    f"a shape parameter must have shape (n_dims, n_basis), got {tuple(p.shape)}"
+                    f"{where}: a shape parameter must have shape (n_dims, n_basis), got "
+                    f"{tuple(p.shape)}"
                 )
-            act = group.get("activations")
-            if not isinstance(act, torch.Tensor) or act.dim() != 2 or act.shape[1] != p.shape[1]:
+            group["activations"] = self._activations(group.get("activations"), p, where)
+        else:
+            if p.dim() != 1:
                 raise InvalidArgumentError(
-                    f"shape group 'activations' must be a (T, {p.shape[1]}) tensor, got "
-                    f"{getattr(act, 'shape', type(act).__name__)}"
+                    f"{where}: a goal parameter must have shape (n_dims,), got {tuple(p.shape)}"
                 )
-            if act.device != p.device:
-                raise InvalidArgumentError(
-                    f"shape group 'activations' is on {act.device}, parameter on {p.device}"
-                )
-        elif p.dim() != 1:
-            raise InvalidArgumentError(
-                f"a goal parameter must have shape (n_dims,), got {tuple(p.shape)}"
+            if "activations" in group:
+                raise InvalidArgumentError(f"{where}: only shape groups take 'activations'")
+        group["sigma"] = self._sigma_tensor(group["sigma"], p.shape[0], where)
+        if "decay" in group:
+            group["decay"] = _checks.unit_interval(f"{where}: 'decay'", group["decay"])
+        if "control_cost" in group:
+            group["control_cost"] = _checks.nonnegative_float(
+                f"{where}: 'control_cost'", group["control_cost"]
             )
-        sigma = group.get("sigma", 0.0)
-        group["sigma"] = self._sigma_tensor(sigma, p.shape[0])
-        for key in ("decay", "control_cost"):
-            if key in group:
-                _checks.nonnegative_float(f"group '{key}'", group[key])
-        group["params"] = params
+        for j, other in enumerate(getattr(self, "param_groups", [])):
+            q = other["params"][0]
+            if q is p:
+                raise InvalidArgumentError(f"{where} holds the same tensor as parameter group {j}")
+            if other["role"] == role and other["primitive"] == primitive:
+                raise InvalidArgumentError(
+                    f"{where}: primitive {primitive} already has a {role} group (group {j}); "
+                    "each primitive has at most one shape and one goal group"
+                )
+            if other["primitive"] == primitive and q.shape[0] != p.shape[0]:
+                raise InvalidArgumentError(
+                    f"{where}: primitive {primitive} has {q.shape[0]} dimensions in group {j} "
+                    f"but {p.shape[0]} here"
+                )
+            if q.device != p.device:
+                raise InvalidArgumentError(
+                    f"{where}: parameter on {p.device}, but group {j}'s on {q.device}; all "
+                    "parameters must be on one device"
+                )
+        group["params"] = list(params)
         super().add_param_group(group)
 
     @staticmethod
-    def _sigma_tensor(sigma: Any, n_dims: int) -> torch.Tensor:
+    def _activations(act: Any, p: torch.Tensor, where: str) -> torch.Tensor:
+        if (
+            not isinstance(act, torch.Tensor)
+            or act.dim() != 2
+            or act.shape[1] != p.shape[1]
+            or act.shape[0] < 1
+        ):
+            raise InvalidArgumentError(
+                f"{where}: shape group 'activations' must be a (T, {p.shape[1]}) tensor, got "
+                f"{tuple(act.shape) if isinstance(act, torch.Tensor) else type(act).__name__}"
+            )
+        if act.device != p.device:
+            raise InvalidArgumentError(
+                f"{where}: shape group 'activations' is on {act.device}, parameter on {p.device}"
+            )
+        if not act.is_floating_point():
+            raise InvalidArgumentError(
+                f"{where}: shape group 'activations' must be floating, got {act.dtype}"
+            )
+        a = act.detach()
+        if not bool(torch.isfinite(a).all()) or bool((a < 0).any()):
+            raise InvalidArgumentError(
+                f"{where}: shape group 'activations' must be finite and >= 0"
+            )
+        if not bool(((a * a).sum(-1) > 0).all()):
+            raise InvalidArgumentError(
+                f"{where}: shape group 'activations' has a time step where every kernel is "
+                "zero (the projection M_t of Eq. 8 is undefined there)"
+            )
+        return a
+
+    @staticmethod
+    def _sigma_tensor(sigma: Any, n_dims: int, where: str = "group") -> torch.Tensor:
+        if isinstance(sigma, bool | str):
+            raise InvalidArgumentError(f"{where}: 'sigma' must be numeric, got {sigma!r}")
         try:
             s = torch.as_tensor(sigma, dtype=torch.float64).detach().cpu().clone()
         except (TypeError, ValueError, RuntimeError) as err:
-            raise InvalidArgumentError(f"group 'sigma' must be numeric, got {sigma!r}") from err
+            raise InvalidArgumentError(f"{where}: 'sigma' must be numeric, got {sigma!r}") from err
         if s.dim() == 0:
             s = s.expand(n_dims).clone()
         if s.shape != (n_dims,):
             raise InvalidArgumentError(
-                f"group 'sigma' must be a number or have shape ({n_dims},), got {tuple(s.shape)}"
+                f"{where}: 'sigma' must be a number or have shape ({n_dims},), got {tuple(s.shape)}"
             )
         if not bool(torch.isfinite(s).all()) or bool((s < 0).any()):
-            raise InvalidArgumentError(f"group 'sigma' must be finite and >= 0, got {s.tolist()}")
+            raise InvalidArgumentError(
+                f"{where}: 'sigma' must be finite and >= 0, got {s.tolist()}"
+            )
         return s
 
     @property
     def updates(self) -> int:
-        """Number of updates u applied so far (the exponent of the decay γ^u)."""
+        """Number of updates u applied so far (the exponent of the decay γ^u); skipped steps
+        do not count."""
         return self._updates
+
+    @property
+    def skipped_steps(self) -> int:
+        """Steps skipped because fewer than ``min_valid`` roll-outs had a finite cost."""
+        return self._skipped
+
+    def __repr__(self) -> str:
+        lines = [
+            f"PI2(strategy={self.strategy!r}, n_rollouts={self.n_rollouts}, "
+            f"eliteness={_fmt(self.eliteness)}, min_valid={self.min_valid}, "
+            f"updates={self._updates}, skipped_steps={self._skipped}"
+        ]
+        for i, g in enumerate(self.param_groups):
+            p = g["params"][0]
+            name = "θ" if g["role"] == "shape" else "g"
+            explored = "" if self._explored(g) else " (not explored by this strategy)"
+            extra = f", T={g['activations'].shape[0]}" if g["role"] == "shape" else ""
+            lines.append(
+                f"  group {i}: {g['role']} of primitive {g['primitive']}, {name} "
+                f"{tuple(p.shape)}{extra}, sigma={_fmt_sigma(g['sigma'])}, "
+                f"decay={_fmt(g['decay'])}, control_cost={_fmt(g['control_cost'])}{explored}"
+            )
+        return "\n".join(lines) + ")"
 
     def _explored(self, group: dict[str, Any]) -> bool:
         shape, goal, _ = STRATEGIES[self.strategy]
@@ -346,6 +591,33 @@ class PI2(Optimizer):
             goal_w = upd.eliteness_weights(goal_costs, self.eliteness, valid)
         else:
             goal_w = torch.stack([w[:, 0] for w in weights], dim=1)
+        sigmas = tuple(self.current_sigma(g) for g in self.param_groups)
+        w0 = torch.stack([w[:, 0] for w in weights], dim=1)
+
+        def result(skipped: bool) -> PI2Result:
+            return PI2Result(
+                costs=totals,
+                total_costs=totals.sum(1),
+                weights=w0,
+                goal_weights=goal_w,
+                effective_sample_size=upd.effective_sample_size(w0),
+                n_invalid=int((~valid).sum()),
+                sigma=sigmas,
+                skipped=skipped,
+            )
+
+        n_valid = int(valid.sum())
+        if n_valid < self.min_valid:
+            self._pending = None
+            self._skipped += 1
+            warnings.warn(
+                f"PI2 step skipped: only {n_valid} of {self.n_rollouts} roll-outs have a finite "
+                f"cost, fewer than min_valid={self.min_valid}; parameters, sigma and the update "
+                f"counter (u = {self._updates}) are unchanged",
+                TorchDMPWarning,
+                stacklevel=3,
+            )
+            return result(skipped=True)
 
         new_values = []
         for i, group in enumerate(self.param_groups):
@@ -367,22 +639,12 @@ class PI2(Optimizer):
                     "finite; no update was made (parameters unchanged)"
                 )
             new_values.append(new)
-        sigmas = tuple(self.current_sigma(g) for g in self.param_groups)
         for group, new in zip(self.param_groups, new_values, strict=True):
             if new is not None:
                 group["params"][0].copy_(new)
         self._updates += 1
         self._pending = None
-        w0 = torch.stack([w[:, 0] for w in weights], dim=1)
-        return PI2Result(
-            costs=totals,
-            total_costs=totals.sum(1),
-            weights=w0,
-            goal_weights=goal_w,
-            effective_sample_size=upd.effective_sample_size(w0),
-            n_invalid=int((~valid).sum()),
-            sigma=sigmas,
-        )
+        return result(skipped=False)
 
     def _check_parameters(self) -> None:
         for i, group in enumerate(self.param_groups):
@@ -459,24 +721,142 @@ class PI2(Optimizer):
         sd = super().state_dict()
         sd["pi2"] = {
             "updates": self._updates,
+            "skipped_steps": self._skipped,
             "generator": self._generator.get_state(),
             "n_rollouts": self.n_rollouts,
             "strategy": self.strategy,
             "eliteness": self.eliteness,
+            "min_valid": self.min_valid,
         }
         return sd
 
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         """Restore a state saved by :meth:`state_dict`; the next update equals the one an
-        uninterrupted run would have made."""
-        sd = dict(state_dict)
-        extra = sd.pop("pi2", None)
-        if extra is None:
-            raise InvalidArgumentError("state_dict has no 'pi2' entry: not saved by PI2.state_dict")
-        super().load_state_dict(sd)
+        uninterrupted run would have made.
+
+        Restored: the update counter, the skipped-step counter, the random generator, and per
+        group ``sigma``, ``decay`` and ``control_cost``. The state must fit this optimizer:
+        the same groups (role, primitive, dimensions, activations of shape (T, B) and the same
+        values), and the same K, strategy, eliteness and min_valid as given to the
+        constructor (a saved state never overrides them). Otherwise
+        :class:`~torchdmp.exceptions.InvalidArgumentError` names every difference and nothing
+        changes: the load is all or nothing.
+        """
+        new_groups, extra = self._validated_state(state_dict)
+        generator = torch.Generator()
+        generator.set_state(extra["generator"])
+        for group, values in zip(self.param_groups, new_groups, strict=True):
+            group.update(values)
         self._updates = int(extra["updates"])
-        self._generator.set_state(extra["generator"])
-        self.n_rollouts = int(extra["n_rollouts"])
-        self.strategy = extra["strategy"]
-        self.eliteness = float(extra["eliteness"])
+        self._skipped = int(extra.get("skipped_steps", 0))
+        self._generator = generator
         self._pending = None
+
+    def _validated_state(
+        self, state_dict: Mapping[str, Any]
+    ) -> tuple[list[dict[str, Any]], Mapping[str, Any]]:
+        """Check a saved state against this optimizer; the per-group values to restore."""
+        if not isinstance(state_dict, Mapping):
+            raise InvalidArgumentError(
+                "state_dict must be a dict saved by PI2.state_dict, got "
+                f"{type(state_dict).__name__}"
+            )
+        extra = state_dict.get("pi2")
+        if not isinstance(extra, Mapping):
+            raise InvalidArgumentError("state_dict has no 'pi2' entry: not saved by PI2.state_dict")
+        saved_groups = state_dict.get("param_groups")
+        if not isinstance(saved_groups, list | tuple) or not all(
+            isinstance(g, Mapping) for g in saved_groups
+        ):
+            raise InvalidArgumentError(
+                "state_dict['param_groups'] must be a list of dicts, as saved by PI2.state_dict"
+            )
+        missing = [k for k in ("updates", "generator", "n_rollouts", "strategy", "eliteness")]
+        missing = [k for k in missing if k not in extra]
+        if missing:
+            raise InvalidArgumentError(f"state_dict['pi2'] lacks {missing}")
+        strategy = extra["strategy"]
+        if not isinstance(strategy, str) or strategy not in STRATEGIES:
+            raise InvalidArgumentError(
+                f"state_dict['pi2']['strategy'] must be one of {sorted(STRATEGIES)}, got "
+                f"{strategy!r}"
+            )
+        k = _checks.positive_int("state_dict['pi2']['n_rollouts']", extra["n_rollouts"], 2)
+        h = _checks.positive_float("state_dict['pi2']['eliteness']", extra["eliteness"])
+        updates = extra["updates"]
+        _checks.positive_int("state_dict['pi2']['updates']", updates, minimum=0)
+        _checks.positive_int(
+            "state_dict['pi2']['skipped_steps']", extra.get("skipped_steps", 0), minimum=0
+        )
+        gen = extra["generator"]
+        try:
+            torch.Generator().set_state(gen)
+        except (TypeError, RuntimeError, ValueError) as err:
+            raise InvalidArgumentError(
+                "state_dict['pi2']['generator'] is not a torch.Generator state (a uint8 "
+                f"tensor from Generator.get_state()): {err}"
+            ) from None
+        diffs = []
+        for name, saved, here in (
+            ("strategy", strategy, self.strategy),
+            ("n_rollouts", k, self.n_rollouts),
+            ("eliteness", h, self.eliteness),
+            ("min_valid", extra.get("min_valid", self.min_valid), self.min_valid),
+        ):
+            if saved != here:
+                diffs.append(f"{name}: saved {saved!r}, this optimizer {here!r}")
+        if len(saved_groups) != len(self.param_groups):
+            diffs.append(
+                f"parameter groups: saved {len(saved_groups)}, this optimizer "
+                f"{len(self.param_groups)}"
+            )
+        new_groups = []
+        for i, (saved, group) in enumerate(zip(saved_groups, self.param_groups, strict=False)):
+            where = f"state_dict parameter group {i}"
+            p = group["params"][0]
+            for key in ("role", "primitive"):
+                if saved.get(key) != group[key]:
+                    diffs.append(f"group {i} {key}: saved {saved.get(key)!r}, here {group[key]!r}")
+            if len(saved.get("params", ())) != 1:
+                diffs.append(f"group {i}: saved with {len(saved.get('params', ()))} parameters")
+            if "sigma" not in saved:
+                raise InvalidArgumentError(f"{where} has no 'sigma'")
+            sigma = saved["sigma"]
+            if (
+                isinstance(sigma, torch.Tensor)
+                and sigma.dim() == 1
+                and sigma.shape[0] != p.shape[0]
+            ):
+                diffs.append(f"group {i} dimensions: saved {sigma.shape[0]}, here {p.shape[0]}")
+                continue
+            values = {"sigma": self._sigma_tensor(sigma, p.shape[0], where)}
+            for key, check in (
+                ("decay", _checks.unit_interval),
+                ("control_cost", _checks.nonnegative_float),
+            ):
+                values[key] = check(f"{where}: {key!r}", saved.get(key, group[key]))
+            if group["role"] == "shape":
+                act = saved.get("activations")
+                here = group["activations"]
+                if not isinstance(act, torch.Tensor) or tuple(act.shape) != tuple(here.shape):
+                    got = tuple(act.shape) if isinstance(act, torch.Tensor) else act
+                    diffs.append(
+                        f"group {i} activations (T, n_basis): saved {got}, here "
+                        f"{tuple(here.shape)} (a state of a DMP with other n_basis or duration/dt)"
+                    )
+                elif not torch.allclose(
+                    act.detach().to("cpu", torch.float64),
+                    here.detach().to("cpu", torch.float64),
+                    rtol=1e-6,
+                    atol=1e-9,
+                ):
+                    diffs.append(
+                        f"group {i} activations differ in value (a state of a DMP with other "
+                        "basis functions)"
+                    )
+            new_groups.append(values)
+        if diffs:
+            raise InvalidArgumentError(
+                "state_dict does not fit this optimizer (nothing was loaded): " + "; ".join(diffs)
+            )
+        return new_groups, extra
