@@ -31,13 +31,34 @@ D              number of primitives in a sequence                             ``
 Shapes put the batch first: K roll-outs of T samples of n_dims dimensions are (K, T, n_dims).
 """
 
-from torchdmp import exceptions, pi2_updates
-from torchdmp.dmp import DMP, Coupling
-from torchdmp.pi2 import PI2, STRATEGIES, PI2Result
-from torchdmp.rollout import Rollout, SequenceRollout
-from torchdmp.sequence import DMPSequence
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from torchdmp import exceptions, pi2_updates
+    from torchdmp.dmp import DMP, Coupling
+    from torchdmp.pi2 import PI2, STRATEGIES, PI2Result
+    from torchdmp.rollout import Rollout, SequenceRollout
+    from torchdmp.sequence import DMPSequence
 
 __version__ = "0.1.0"
+
+# The public names are imported on first use (PEP 562), so that ``import torchdmp.tasks...``
+# for a command line's ``--help`` does not pay for importing torch.
+_LAZY = {
+    "DMP": "torchdmp.dmp",
+    "Coupling": "torchdmp.dmp",
+    "PI2": "torchdmp.pi2",
+    "STRATEGIES": "torchdmp.pi2",
+    "PI2Result": "torchdmp.pi2",
+    "Rollout": "torchdmp.rollout",
+    "SequenceRollout": "torchdmp.rollout",
+    "DMPSequence": "torchdmp.sequence",
+    "exceptions": None,
+    "pi2_updates": None,
+}
 
 __all__ = [
     "DMP",
@@ -52,3 +73,20 @@ __all__ = [
     "exceptions",
     "pi2_updates",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'torchdmp' has no attribute {name!r}")
+    module = _LAZY[name]
+    value = (
+        importlib.import_module(f"torchdmp.{name}")
+        if module is None
+        else getattr(importlib.import_module(module), name)
+    )
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
