@@ -4,22 +4,41 @@ A session is one learning run (one strategy, one seed). After every update its w
 (policy, optimizer with its random generator, learning curve) is written atomically to
 ``checkpoint.pt``; a session killed at any moment and started again continues from its last
 completed update and ends exactly as an uninterrupted one.
+
+A checkpoint also holds the *settings* it was made under: the task's whole configuration and
+the session's PI² settings (:func:`session_settings`). It is resumed only when they equal the
+current ones; otherwise :class:`~torchdmp.exceptions.CheckpointError` names each differing
+setting (old → new). :func:`inspect_session` makes that check without running anything, so a
+command line can refuse before it starts.
+
+Invariant of a checkpoint after u updates: its learning curve holds the evaluations after
+0 … u updates, and it owns every TensorBoard event with step ≤ u; a resumed session therefore
+tells TensorBoard to drop the killed run's events from step u + 1 on (``purge_step``).
+
+torch is imported on first use, so that command lines can parse their arguments first.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-import torch
+from torchdmp.checkpoint import atomic_torch_save, remove_stale_temporaries, torch_load
+from torchdmp.exceptions import CheckpointError, NonFiniteError, TorchDMPWarning
 
-from torchdmp import PI2, DMPSequence
-from torchdmp.checkpoint import atomic_torch_save, torch_load
-from torchdmp.exceptions import NonFiniteError
+if TYPE_CHECKING:
+    import torch
+
+    from torchdmp import DMPSequence
+
+#: how a command line's user starts a session afresh (named in checkpoint errors)
+RESTART_HINT = "run again with --restart to discard the old checkpoints, or use another --out"
 
 
 class ConfigMixin:
@@ -80,12 +99,111 @@ class SessionSpec:
 
 @dataclass
 class SessionResult:
-    """A finished session: learning curve (index u = after u updates) and the final policy."""
+    """A finished session: learning curve (index u = after u updates) and the final policy.
+
+    ``resumed`` is True when the session started from a checkpoint, after ``resumed_from``
+    updates.
+    """
 
     spec: SessionSpec
     history: list[dict[str, float]]
     sequence: DMPSequence
     resumed_from: int
+    resumed: bool = False
+
+
+def _jsonable(obj: Any) -> Any:
+    """``obj`` as JSON would give it back (tuples → lists), for exact comparisons."""
+    return json.loads(json.dumps(obj, default=str))
+
+
+def session_settings(task_config: Mapping[str, Any], spec: SessionSpec) -> dict[str, Any]:
+    """Everything a checkpoint must match to be resumed: the task's whole configuration
+    (``config.to_dict()``) and the session's PI² settings."""
+    return _jsonable({"task": dict(task_config), "session": asdict(spec)})
+
+
+def settings_differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """``"name: old → new"`` for every setting that differs between two
+    :func:`session_settings` (a setting present in only one shows as ``(none)``)."""
+    out = []
+    for part in ("session", "task"):
+        a, b = old.get(part, {}) or {}, new.get(part, {}) or {}
+        for key in list(b) + [k for k in a if k not in b]:
+            va, vb = a.get(key, "(none)"), b.get(key, "(none)")
+            if va != vb:
+                out.append(f"{key}: {_short(va)} → {_short(vb)}")
+    return list(dict.fromkeys(out))
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value) if not isinstance(value, str) else value
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+@dataclass(frozen=True)
+class SessionCheckpoint:
+    """What :func:`inspect_session` found: a resumable checkpoint after ``updates`` updates."""
+
+    path: Path
+    updates: int
+    complete: bool
+
+
+def _read_checkpoint(ckpt_path: Path, settings: Mapping[str, Any]) -> dict[str, Any]:
+    """Load and check a session checkpoint against ``settings``."""
+    ckpt = torch_load(ckpt_path, hint=RESTART_HINT)
+    keys = ("settings", "spec", "sequence", "optimizer", "history")
+    if not isinstance(ckpt, dict) or not all(k in ckpt for k in ("spec", "sequence", "optimizer")):
+        raise CheckpointError(
+            f"{ckpt_path} is not a torchdmp session checkpoint (expected a dict with "
+            f"{list(keys)}); {RESTART_HINT}"
+        )
+    if "settings" not in ckpt:
+        raise CheckpointError(
+            f"{ckpt_path} was written by an older torchdmp that did not store the whole task "
+            f"configuration, so it cannot be checked against this run; {RESTART_HINT}"
+        )
+    diffs = settings_differences(ckpt["settings"], settings)
+    if diffs:
+        raise CheckpointError(
+            f"{ckpt_path} was made with other settings ({'; '.join(diffs)}); resuming would "
+            f"mix results of both; {RESTART_HINT}"
+        )
+    history = ckpt.get("history")
+    updates = (
+        ckpt["optimizer"].get("pi2", {}).get("updates")
+        if isinstance(ckpt["optimizer"], dict)
+        else None
+    )
+    if (
+        not isinstance(history, list)
+        or not isinstance(updates, int)
+        or len(history) != updates + 1
+        or not all(isinstance(h, dict) and "total" in h for h in history)
+    ):
+        raise CheckpointError(
+            f"{ckpt_path} is inconsistent (its learning curve does not match its update "
+            f"count); {RESTART_HINT}"
+        )
+    return ckpt
+
+
+def inspect_session(
+    session_dir: str | os.PathLike, settings: Mapping[str, Any]
+) -> SessionCheckpoint | None:
+    """The resumable checkpoint of a session, or None if it has none.
+
+    Raises:
+        CheckpointError: the checkpoint is unreadable, inconsistent, or was made under other
+            settings (each difference named, old → new).
+    """
+    ckpt_path = Path(session_dir) / "checkpoint.pt"
+    if not ckpt_path.exists():
+        return None
+    ckpt = _read_checkpoint(ckpt_path, settings)
+    updates = ckpt["optimizer"]["pi2"]["updates"]
+    return SessionCheckpoint(ckpt_path, updates, updates >= ckpt["spec"]["n_updates"])
 
 
 def run_session(
@@ -97,7 +215,8 @@ def run_session(
     figure_every: int = 10,
     on_update: Callable[[], None] | None = None,
     crash_after: int | None = None,
-    max_retries: int = 3,
+    max_retries: int = 10,
+    settings: Mapping[str, Any] | None = None,
 ) -> SessionResult:
     """Run (or resume, or just load) one learning session.
 
@@ -109,10 +228,25 @@ def run_session(
         figure_every: log the task's figure every this many updates (0: never).
         on_update: called after every update (e.g. to advance a progress bar).
         crash_after: testing aid: SIGKILL this process after this many updates of the run.
-        max_retries: samples to redraw when every roll-out of a sample has a non-finite cost.
+        max_retries: samples to draw in a row for one update when a sample has fewer
+            roll-outs with a finite cost than PI²'s ``min_valid`` (then the step is skipped
+            and a new sample drawn); after that many the session stops with
+            :class:`~torchdmp.exceptions.NonFiniteError`.
+        settings: what a checkpoint must match to be resumed (default:
+            :func:`session_settings` of ``task.hparams()`` and ``spec``).
+
+    Raises:
+        CheckpointError: the checkpoint is unreadable or was made under other settings.
     """
+    from torchdmp import PI2
+
     session_dir = Path(session_dir)
     ckpt_path = session_dir / "checkpoint.pt"
+    if settings is None:
+        hparams = getattr(task, "hparams", None)
+        settings = session_settings(hparams() if callable(hparams) else {}, spec)
+    settings = _jsonable(dict(settings))
+    remove_stale_temporaries(session_dir)
     sequence = task.make_sequence()
     opt = PI2(
         task.pi2_groups(sequence),
@@ -124,25 +258,30 @@ def run_session(
     )
     in_batch = bool(getattr(task, "evaluate_in_batch", False))
     history: list[dict[str, float]] = []
-    if ckpt_path.exists():
-        ckpt = torch_load(ckpt_path)
-        if ckpt["spec"] != asdict(spec):
-            raise ValueError(
-                f"{ckpt_path} belongs to a session with settings {ckpt['spec']}, "
-                f"not {asdict(spec)}; use another output directory or delete it"
-            )
-        sequence.load_state_dict(ckpt["sequence"])
-        opt.load_state_dict(ckpt["optimizer"])
+    resumed = ckpt_path.exists()
+    if resumed:
+        ckpt = _read_checkpoint(ckpt_path, settings)
+        try:
+            sequence.load_state_dict(ckpt["sequence"])
+            opt.load_state_dict(ckpt["optimizer"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as err:
+            raise CheckpointError(
+                f"{ckpt_path} does not fit this session ({err}); {RESTART_HINT}"
+            ) from err
         history = ckpt["history"]
     resumed_from = opt.updates
     if resumed_from >= spec.n_updates and len(history) == spec.n_updates + 1:
-        return SessionResult(spec, history, sequence, resumed_from)
+        return SessionResult(spec, history, sequence, resumed_from, resumed)
 
     monitor = None
     if tensorboard_dir is not None:
         from torchdmp.monitor import TensorBoardMonitor
 
-        monitor = TensorBoardMonitor(tensorboard_dir, purge_step=resumed_from or None)
+        # the checkpoint owns the events up to step u; a fresh session owns none of what a
+        # run killed before its first checkpoint may have left
+        leftovers = Path(tensorboard_dir).is_dir() and any(Path(tensorboard_dir).iterdir())
+        purge = resumed_from + 1 if resumed else (0 if leftovers else None)
+        monitor = TensorBoardMonitor(tensorboard_dir, purge_step=purge)
 
     def record(metrics: dict[str, float]) -> None:
         # history[u] is the noise-free evaluation of the policy after u updates
@@ -150,13 +289,32 @@ def run_session(
             monitor.log_evaluation(len(history), metrics)
         history.append(metrics)
 
+    def save(optimizer_state: dict[str, Any]) -> None:
+        if monitor is not None:
+            monitor.flush()
+        atomic_torch_save(
+            ckpt_path,
+            {
+                "settings": settings,
+                "spec": asdict(spec),
+                "sequence": sequence.state_dict(),
+                "optimizer": optimizer_state,
+                "history": history,
+            },
+        )
+
     try:
         if not in_batch and not history:
             record(task.evaluate(sequence))
         done_here = 0
         while opt.updates < spec.n_updates:
+            # in batch mode the evaluation after u updates comes with the sample of update
+            # u + 1: the checkpoint of u is written then, with the optimizer state from before
+            # that sample, so that it owns the evaluation (see the module docstring)
+            before = opt.state_dict() if in_batch else None
             result = None
-            for attempt in range(max_retries):
+            reasons = []
+            for _ in range(max_retries):
                 with opt.explore(include_mean=in_batch):
                     if in_batch:
                         immediate, terminal, metrics = task.rollout_costs_with_evaluation(sequence)
@@ -164,13 +322,34 @@ def run_session(
                         immediate, terminal = task.rollout_costs(sequence)
                 if in_batch and len(history) == opt.updates:
                     record(metrics)
+                    assert before is not None
+                    save(before)
                 try:
-                    result = opt.step(immediate, terminal)
-                    break
-                except NonFiniteError:
-                    if attempt == max_retries - 1:
-                        raise
-            assert result is not None
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", TorchDMPWarning)  # reported below
+                        step = opt.step(immediate, terminal)
+                except NonFiniteError as err:
+                    reasons.append(str(err))
+                    continue
+                if step.skipped:
+                    reasons.append(f"{spec.n_rollouts - step.n_invalid} finite")
+                    continue
+                result = step
+                break
+            if result is None:
+                raise NonFiniteError(
+                    f"session {spec.strategy}, seed {spec.seed}: {max_retries} samples in a row "
+                    f"for update {opt.updates + 1} had fewer than {opt.min_valid} of "
+                    f"{spec.n_rollouts} roll-outs with a finite cost ({', '.join(reasons)}); "
+                    "the task's costs are not finite where they should be"
+                )
+            if reasons:
+                warnings.warn(
+                    f"session {spec.strategy}, seed {spec.seed}, update {opt.updates}: "
+                    f"{len(reasons)} sample(s) redrawn, too few roll-outs with a finite cost",
+                    TorchDMPWarning,
+                    stacklevel=2,
+                )
             u = opt.updates
             if not in_batch:
                 record(task.evaluate(sequence))
@@ -182,15 +361,8 @@ def run_session(
                         monitor.log_figure("policy", fig, u)
             if in_batch and u == spec.n_updates:
                 record(task.evaluate(sequence))
-            atomic_torch_save(
-                ckpt_path,
-                {
-                    "spec": asdict(spec),
-                    "sequence": sequence.state_dict(),
-                    "optimizer": opt.state_dict(),
-                    "history": history,
-                },
-            )
+            if not in_batch or u == spec.n_updates:
+                save(opt.state_dict())
             if on_update is not None:
                 on_update()
             done_here += 1
@@ -198,12 +370,13 @@ def run_session(
                 if monitor is not None:
                     monitor.flush()
                 os.kill(os.getpid(), signal.SIGKILL)
-        if in_batch and len(history) == spec.n_updates:  # resumed after the last step
+        if len(history) == spec.n_updates:  # (defensive) the final evaluation is missing
             record(task.evaluate(sequence))
+            save(opt.state_dict())
         if monitor is not None:
             hparams = {**getattr(task, "hparams", dict)(), **asdict(spec)}
             monitor.log_hparams(hparams, {"final_total": history[-1]["total"]})
     finally:
         if monitor is not None:
             monitor.close()
-    return SessionResult(spec, history, sequence, resumed_from)
+    return SessionResult(spec, history, sequence, resumed_from, resumed)

@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
-from torchdmp.pi2 import PI2, PI2Result
+if TYPE_CHECKING:
+    from torchdmp.pi2 import PI2, PI2Result
 
 
 class TensorBoardMonitor:
@@ -28,13 +29,14 @@ class TensorBoardMonitor:
     Scalars per update: the evaluation metrics given by the caller (``eval/…``), the
     statistics of the K sampled roll-out costs (``rollouts/…``), the exploration standard
     deviation of every parameter group (``exploration/…``), the effective sample size
-    1/Σ P² of the weights of each primitive and the number of roll-outs with non-finite cost
-    (``pi2/…``).
+    1/Σ P² of the weights of each primitive, the number of roll-outs with non-finite cost
+    and the number of steps skipped so far for too few finite roll-outs (``pi2/…``).
 
     Args:
         log_dir: folder of the event files.
-        purge_step: when resuming an interrupted run at update u, pass u: TensorBoard then
-            hides events with step ≥ u written by the interrupted run, so curves do not fork.
+        purge_step: TensorBoard hides the events with step ≥ ``purge_step`` written before
+            this writer started, so curves do not fork. When resuming from a checkpoint made
+            after u updates that already logged step u, pass u + 1.
     """
 
     def __init__(self, log_dir: str | os.PathLike, purge_step: int | None = None) -> None:
@@ -67,6 +69,7 @@ class TensorBoardMonitor:
         for d, ess in enumerate(result.effective_sample_size.tolist()):
             w.add_scalar(f"pi2/effective_sample_size_dmp{d + 1}", ess, step)
         w.add_scalar("pi2/n_invalid_rollouts", result.n_invalid, step)
+        w.add_scalar("pi2/skipped_steps", optimizer.skipped_steps, step)
 
     def log_evaluation(self, step: int, metrics: Mapping[str, float]) -> None:
         """Log the noise-free evaluation metrics of the policy after ``step`` updates."""
