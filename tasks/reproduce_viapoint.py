@@ -10,7 +10,11 @@ sessions each and writes, under ``--out`` (default ``runs/viapoint``):
 * ``tensorboard/<strategy>/seed<k>/``: TensorBoard event files
   (``tensorboard --logdir runs/viapoint/tensorboard``);
 * ``sessions/<strategy>_seed<k>/checkpoint.pt``: the state after every update. A killed run
-  started again with the same command resumes from the last completed update.
+  started again with the same command resumes from the last completed update; a run with
+  other settings refuses to reuse them (``--restart`` discards them).
+
+torch and the task are imported after the arguments are parsed, so ``--help`` and bad
+values answer at once.
 """
 
 from __future__ import annotations
@@ -19,85 +23,144 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import torch
+from torchdmp.tasks import cli
 
-from torchdmp.checkpoint import atomic_write_json
-from torchdmp.tasks import figures
-from torchdmp.tasks.runner import SessionResult, SessionSpec, run_session
-from torchdmp.tasks.viapoint import (
-    ViapointConfig,
-    ViapointTask,
-    draw_paths,
-    evaluate,
-    make_sequence,
-)
+if TYPE_CHECKING:
+    from torchdmp.tasks.runner import SessionResult
+    from torchdmp.tasks.viapoint import ViapointConfig
 
+PROG = "torchdmp-viapoint"
 STRATEGY_ORDER = ("shape", "goal", "greedy", "hierarchical")
 #: The paper's total costs (section IV, Figs. 6–8).
 PAPER = {"initial": 191.0, "shape": 49.0, "goal": 66.0, "greedy": 43.0, "hierarchical": 40.0}
 COMPONENT_COLOURS = {"viapoint": "tab:blue", "velocity": "tab:green", "control": "tab:gray"}
-
-
-def _pair(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
+#: ViapointConfig's defaults, repeated here so that --help need not import torch (a test
+#: checks that they agree)
+DEFAULTS: dict[str, Any] = {
+    "n_updates": 40,
+    "n_rollouts": 8,
+    "sigma_shape": 1.0,
+    "sigma_goal": 0.02,
+    "decay": 0.95,
+    "eliteness": 10.0,
+    "viapoints": ((0.65, 0.75), (0.55, 0.85)),
+    "via_times": (0.7, 0.3),
+    "start": (0.88, 0.67, 0.3),
+    "subgoal": (0.53, 0.72, 0.3),
+    "end": (0.71, 0.99, 0.3),
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    d = ViapointConfig()
+    d = DEFAULTS
     p = argparse.ArgumentParser(
-        prog="torchdmp-viapoint",
+        prog=PROG,
         description="Reproduce the via-point experiment (Stulp & Schaal 2011, section IV).",
+        formatter_class=cli.HelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("runs/viapoint"), help="output directory")
+    p.add_argument("--out", type=Path, default=Path("runs/viapoint"), help="output folder")
     p.add_argument(
         "--strategies",
         nargs="+",
+        choices=STRATEGY_ORDER,
         default=list(STRATEGY_ORDER),
-        help="learning strategies to run (shape goal greedy hierarchical)",
+        metavar="STRATEGY",
+        help=f"learning strategies to run, from {' '.join(STRATEGY_ORDER)}",
     )
     p.add_argument(
         "--seeds",
-        type=int,
+        type=cli.seed,
         nargs="+",
         default=[0, 1, 2, 3, 4],
-        help="one learning session per seed",
+        metavar="SEED",
+        help="one learning session per seed (distinct integers >= 0)",
     )
-    p.add_argument("--updates", type=int, default=d.n_updates, help="PI² updates per session")
-    p.add_argument("--rollouts", type=int, default=d.n_rollouts, help="K, roll-outs per update")
-    p.add_argument("--sigma-shape", type=float, default=d.sigma_shape, help="Σθ at u = 0 (std)")
-    p.add_argument("--sigma-goal", type=float, default=d.sigma_goal, help="Σg at u = 0 (std)")
-    p.add_argument("--decay", type=float, default=d.decay, help="γ, σ_u = σ γ^u")
-    p.add_argument("--eliteness", type=float, default=d.eliteness, help="h of PI²'s weights")
-    p.add_argument("--viapoints", type=_pair, nargs=2, default=d.viapoints, metavar="X,Y")
-    p.add_argument("--via-times", type=float, nargs=2, default=d.via_times, metavar="T")
-    p.add_argument("--start", type=_pair, default=d.start, metavar="X,Y,Z")
-    p.add_argument("--subgoal", type=_pair, default=d.subgoal, metavar="X,Y,Z")
-    p.add_argument("--end", type=_pair, default=d.end, metavar="X,Y,Z")
+    p.add_argument(
+        "--updates", type=cli.integer(0), default=d["n_updates"], help="PI² updates per session"
+    )
+    p.add_argument(
+        "--rollouts",
+        type=cli.integer(2),
+        default=d["n_rollouts"],
+        help="K, roll-outs per update (>= 2)",
+    )
+    p.add_argument(
+        "--sigma-shape",
+        type=cli.positive_float,
+        default=d["sigma_shape"],
+        help="Σθ, exploration std of the shapes at update 0 (> 0)",
+    )
+    p.add_argument(
+        "--sigma-goal",
+        type=cli.nonnegative_float,
+        default=d["sigma_goal"],
+        help="Σg, exploration std of the subgoal at update 0 (>= 0)",
+    )
+    p.add_argument(
+        "--decay", type=cli.unit_interval, default=d["decay"], help="γ in (0, 1]: σ_u = σ γ^u"
+    )
+    p.add_argument(
+        "--eliteness",
+        type=cli.positive_float,
+        default=d["eliteness"],
+        help="h of PI²'s weights (> 0)",
+    )
+    p.add_argument(
+        "--viapoints",
+        type=cli.point(2),
+        nargs=2,
+        default=d["viapoints"],
+        metavar="X,Y",
+        help="via-point of DMP 1 and of DMP 2",
+    )
+    p.add_argument(
+        "--via-times",
+        type=cli.nonnegative_float,
+        nargs=2,
+        default=d["via_times"],
+        metavar="T",
+        help="time of each via-point, seconds from the start of its DMP",
+    )
+    p.add_argument(
+        "--start", type=cli.point(3), default=d["start"], metavar="X,Y,Z", help="start x₀"
+    )
+    p.add_argument(
+        "--subgoal",
+        type=cli.point(3),
+        default=d["subgoal"],
+        metavar="X,Y,Z",
+        help="initial subgoal g₁",
+    )
+    p.add_argument(
+        "--end", type=cli.point(3), default=d["end"], metavar="X,Y,Z", help="end point g₂"
+    )
     p.add_argument(
         "--learn-end",
         action="store_true",
-        help="also learn the final goal g2 (the paper learns only the subgoal g1)",
+        help="also learn the final goal g₂ (the paper learns only the subgoal g₁)",
     )
     p.add_argument(
         "--figure-every",
-        type=int,
+        type=cli.integer(0),
         default=10,
         help="log the path figure to TensorBoard every N updates (0: never)",
     )
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--crash-after", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--restart",
+        action="store_true",
+        help="discard the checkpoints of earlier runs in --out instead of resuming them",
+    )
+    p.add_argument("--crash-after", type=cli.integer(1), default=None, help=argparse.SUPPRESS)
     return p
 
 
 def config_from_args(args: argparse.Namespace) -> ViapointConfig:
+    from torchdmp.tasks.viapoint import ViapointConfig
+
     return ViapointConfig(
         viapoints=tuple(tuple(v) for v in args.viapoints),
         via_times=tuple(args.via_times),
@@ -114,15 +177,28 @@ def config_from_args(args: argparse.Namespace) -> ViapointConfig:
     )
 
 
+def run_config(config: ViapointConfig, sessions: dict[str, list[SessionResult]]) -> dict:
+    """results.json's ``config``: the task settings shared by all sessions, with the
+    strategies and seeds actually run (not the config's single default strategy and seed)."""
+    out = {k: v for k, v in config.to_dict().items() if k not in ("strategy", "seed")}
+    out["strategies"] = list(sessions)
+    out["seeds"] = sorted({r.spec.seed for runs in sessions.values() for r in runs})
+    return out
+
+
 def summarise(config: ViapointConfig, sessions: dict[str, list[SessionResult]]) -> dict:
     """results.json content: our numbers, the paper's, and the Fig. 8 mechanism checks."""
+    import numpy as np
+
+    from torchdmp.tasks.viapoint import evaluate, make_sequence
+
     _, initial_costs = evaluate(make_sequence(config), config)
     init = initial_costs.totals()
     initial = {
         "total": float(init["total"]),
         "components": {k: init[k].tolist() for k in ("viapoint", "velocity", "control")},
     }
-    out: dict = {"config": config.to_dict(), "initial": initial, "strategies": {}}
+    out: dict = {"config": run_config(config, sessions), "initial": initial, "strategies": {}}
     for strategy, runs in sessions.items():
         final = [r.history[-1] for r in runs]
         totals = np.array([f["total"] for f in final])
@@ -202,6 +278,11 @@ def compare(results: dict) -> dict:
 def write_figures(
     out_dir: Path, config: ViapointConfig, sessions: dict[str, list[SessionResult]], results: dict
 ) -> None:
+    import numpy as np
+
+    from torchdmp.tasks import figures
+    from torchdmp.tasks.viapoint import draw_paths, make_sequence
+
     initial = make_sequence(config)().positions.detach()
     fig, axes = figures.plt.subplots(
         1, len(sessions), figsize=(4.2 * len(sessions), 4.4), squeeze=False
@@ -247,58 +328,100 @@ def print_table(results: dict) -> None:
         print("  order of means: " + " < ".join(results["comparison"]["checks"]["order_of_means"]))
 
 
+class Session:
+    """One planned learning session: its spec, settings and folders."""
+
+    def __init__(self, out: Path, config: ViapointConfig, strategy: str, seed: int) -> None:
+        from torchdmp.tasks.runner import SessionSpec, session_settings
+
+        self.config = config.replace(strategy=strategy)
+        self.spec = SessionSpec(
+            strategy=strategy,
+            seed=seed,
+            n_updates=config.n_updates,
+            n_rollouts=config.n_rollouts,
+            decay=config.decay,
+            eliteness=config.eliteness,
+        )
+        self.settings = session_settings(self.config.to_dict(), self.spec)
+        self.dir = out / "sessions" / f"{strategy}_seed{seed}"
+        self.tensorboard = out / "tensorboard" / strategy / f"seed{seed}"
+
+
+def find_checkpoints(plan: list[Session]) -> list:
+    """The resumable checkpoints of the planned sessions; exits with one line if one is
+    unreadable or was made under other settings."""
+    from torchdmp.exceptions import CheckpointError
+    from torchdmp.tasks.runner import inspect_session
+
+    found = []
+    for session in plan:
+        try:
+            status = inspect_session(session.dir, session.settings)
+        except CheckpointError as err:
+            cli.fail(PROG, str(err), code=2 if "other settings" in str(err) else 1)
+        if status is not None:
+            found.append(status)
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    cli.check_unique(parser, "--strategies", args.strategies)
+    cli.check_unique(parser, "--seeds", args.seeds)
+    cli.check_out(parser, args.out)
+    cli.require_modules(PROG, {"matplotlib": "sim", "numpy": "sim"})
+    if not args.no_tensorboard:
+        cli.require_modules(PROG, {"tensorboard": "monitor"})
+    from torchdmp.exceptions import InvalidArgumentError, TorchDMPError
+
     try:
         config = config_from_args(args)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    unknown = [s for s in args.strategies if s not in STRATEGY_ORDER]
-    if unknown:
-        print(
-            f"error: unknown strategy {unknown[0]!r}; choose from {list(STRATEGY_ORDER)}",
-            file=sys.stderr,
-        )
-        return 2
+    except InvalidArgumentError as err:
+        parser.error(str(err))
+    import torch
+
+    from torchdmp.checkpoint import atomic_write_json
+    from torchdmp.tasks.runner import run_session
+
     torch.set_num_threads(1)  # tiny tensors: threading costs more than it gains
     out_dir: Path = args.out
-    out_dir.mkdir(parents=True, exist_ok=True)
-    total_updates = len(args.strategies) * len(args.seeds) * config.n_updates
-    bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total_updates, desc="via-point", unit="update")
+    plan = [Session(out_dir, config, s, seed) for s in args.strategies for seed in args.seeds]
+    found = [] if args.restart else find_checkpoints(plan)
+    lock = cli.prepare_out(PROG, out_dir)  # noqa: F841 (held until the process ends)
+    if args.restart:
+        cli.discard([p for s in plan for p in (s.dir, s.tensorboard)])
+    total_updates = len(plan) * config.n_updates
+    report = cli.resume_report(found, total_updates, out_dir / "sessions")
+    if report:
+        print(report, file=sys.stderr)
+    bar = cli.Progress(total_updates, "via-point", enabled=not args.no_progress)
+    bar.update(sum(f.updates for f in found))
     start = time.perf_counter()
     sessions: dict[str, list[SessionResult]] = {}
-    for strategy in args.strategies:
-        task = ViapointTask(config.replace(strategy=strategy))
-        for seed in args.seeds:
-            spec = SessionSpec(
-                strategy=strategy,
-                seed=seed,
-                n_updates=config.n_updates,
-                n_rollouts=config.n_rollouts,
-                decay=config.decay,
-                eliteness=config.eliteness,
-            )
+    try:
+        tasks = {}
+        for session in plan:
+            if session.spec.strategy not in tasks:
+                from torchdmp.tasks.viapoint import ViapointTask
+
+                tasks[session.spec.strategy] = ViapointTask(session.config)
             result = run_session(
-                task,
-                spec,
-                out_dir / "sessions" / f"{strategy}_seed{seed}",
-                tensorboard_dir=None
-                if args.no_tensorboard
-                else out_dir / "tensorboard" / strategy / f"seed{seed}",
+                tasks[session.spec.strategy],
+                session.spec,
+                session.dir,
+                tensorboard_dir=None if args.no_tensorboard else session.tensorboard,
                 figure_every=args.figure_every,
-                on_update=None if bar is None else lambda: bar.update(1),
+                on_update=bar.update,
                 crash_after=args.crash_after,
+                settings=session.settings,
             )
-            if bar is not None and result.resumed_from:
-                bar.update(result.resumed_from)
-            sessions.setdefault(strategy, []).append(result)
-    if bar is not None:
+            sessions.setdefault(session.spec.strategy, []).append(result)
+    except TorchDMPError as err:
         bar.close()
+        cli.fail(PROG, str(err))
+    bar.close()
     results = summarise(config, sessions)
     atomic_write_json(out_dir / "results.json", results)
     write_figures(out_dir, config, sessions, results)

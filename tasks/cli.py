@@ -1,0 +1,288 @@
+"""Command-line plumbing shared by the reproductions (light: no torch, no simulator).
+
+* argparse value types that refuse bad values with argparse's own ``error:`` line (exit 2);
+* checks of ``--out`` before anything is created, and a lock so that two runs never write
+  to one folder at once;
+* the resume report, ``--restart``, progress, headless rendering, and worker processes
+  that die with their parent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows every option's default; ``(default: None)`` and empty defaults are left out."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "%(default)" in text or action.default in (None, False, argparse.SUPPRESS, []):
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            default = action.default
+            if getattr(action.type, "is_point", False):
+                points = [default] if action.nargs is None else default
+                shown = " ".join(",".join(f"{v:g}" for v in d) for d in points)
+            elif isinstance(default, list | tuple):
+                shown = " ".join(f"{d:g}" if isinstance(d, float) else str(d) for d in default)
+            elif isinstance(default, float):
+                shown = f"{default:g}"
+            else:
+                shown = str(default)
+            text += f" (default: {shown})"
+        return text
+
+
+# ---------------------------------------------------------------------------- value types
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    value = _number(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0."""
+    value = _number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def unit_interval(text: str) -> float:
+    """A number in (0, 1] (a decay factor)."""
+    value = _number(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    return value
+
+
+def integer(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
+    """An integer in [minimum, maximum]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum or (maximum is not None and value > maximum):
+            bound = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+            raise argparse.ArgumentTypeError(f"expected an integer {bound}, got {text!r}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+#: a seed of PI²'s generator
+seed = integer(0, 2**63 - 1)
+
+
+def point(dims: int) -> Callable[[str], tuple[float, ...]]:
+    """``dims`` comma-separated finite numbers, e.g. ``0.1,0.2``."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        parts = text.split(",")
+        if len(parts) != dims:
+            raise argparse.ArgumentTypeError(
+                f"expected {dims} comma-separated numbers, got {text!r}"
+            )
+        try:
+            values = tuple(float(v) for v in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {dims} comma-separated numbers, got {text!r}"
+            ) from None
+        if not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+        return values
+
+    parse.__name__ = "point"
+    parse.is_point = True  # type: ignore[attr-defined]
+    return parse
+
+
+def check_unique(parser: argparse.ArgumentParser, option: str, values: Sequence[Any]) -> None:
+    """Refuse a value given twice (``--seeds 0 0`` would run one session twice)."""
+    seen = set()
+    for v in values:
+        if v in seen:
+            parser.error(f"argument {option}: {v} is given twice")
+        seen.add(v)
+
+
+def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    """``--out`` must be a writable folder, or creatable in one; nothing is left created.
+
+    Writability is probed (a temporary folder made and removed), which also catches
+    read-only file systems and holds for root, whom permission bits do not stop.
+    """
+    if out.exists() and not out.is_dir():
+        parser.error(f"argument --out: {out} exists and is not a folder")
+    folder = out.absolute()
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        parser.error(f"argument --out: {folder} is not a folder, so {out} cannot be created")
+    try:
+        probe = tempfile.mkdtemp(prefix=".torchdmp-probe-", dir=folder)
+        os.rmdir(probe)
+    except OSError as err:
+        what = f"folder {out}" if folder == out.absolute() else f"{out} (in {folder})"
+        parser.error(f"argument --out: cannot write to {what}: {err.strerror or err}")
+
+
+def require_modules(prog: str, modules: dict[str, str]) -> None:
+    """Exit with one line if an optional dependency is missing (``{module: extra}``)."""
+    for module, extra in modules.items():
+        if importlib.util.find_spec(module) is None:
+            fail(prog, f"{module} is not installed; pip install 'torchdmp[{extra}]'", code=1)
+
+
+def fail(prog: str, message: str, code: int = 1) -> None:
+    """Print ``prog: error: message`` and exit (for errors that are not a bad option value)."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(code)
+
+
+# ---------------------------------------------------------------------------- the out folder
+class OutLock:
+    """An exclusive lock on ``out/.lock`` (advisory, released when the process ends)."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / ".lock"
+        self._file: TextIO | None = None
+
+    def acquire(self) -> bool:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no locking
+            return True
+        f = open(self.path, "a+")  # held for the whole run
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            return False
+        self._file = f
+        return True
+
+
+def prepare_out(prog: str, out: Path) -> OutLock:
+    """Create ``out`` and lock it; remove temporary files that killed runs left in it."""
+    from torchdmp.checkpoint import remove_stale_temporaries
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        fail(prog, f"cannot create --out {out}: {err.strerror or err}", code=2)
+    lock = OutLock(out)
+    if not lock.acquire():
+        fail(prog, f"another run is writing to {out}; wait for it or use another --out")
+    remove_stale_temporaries(out, recursive=True)
+    return lock
+
+
+def discard(paths: Sequence[Path]) -> int:
+    """``--restart``: delete these session and TensorBoard folders; returns how many existed."""
+    n = 0
+    for path in paths:
+        if path.exists():
+            shutil.rmtree(path)
+            n += 1
+    return n
+
+
+def resume_report(found: Sequence[Any], total_updates: int, sessions_dir: Path) -> str | None:
+    """The line a resuming run prints (``found``: :class:`SessionCheckpoint` s), or None."""
+    if not found:
+        return None
+    done = sum(f.updates for f in found)
+    complete = sum(f.complete for f in found)
+    n = len(found)
+    return (
+        f"resumed {n} session{'s' if n != 1 else ''} from checkpoints in {sessions_dir} "
+        f"({complete} complete; {done} of {total_updates} updates already done); "
+        "--restart starts afresh"
+    )
+
+
+# ---------------------------------------------------------------------------- progress
+class Progress:
+    """tqdm if installed and wanted, else one line per 10 % of the work on stderr."""
+
+    def __init__(self, total: int, desc: str, enabled: bool) -> None:
+        self.total, self.desc, self.enabled = max(total, 0), desc, enabled
+        self.n = 0
+        self._bar = None
+        self._next = 0.1
+        if enabled and importlib.util.find_spec("tqdm") is not None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=self.total, desc=desc, unit="update")
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        if self._bar is not None:
+            self._bar.update(n)
+        elif self.enabled and self.total and self.n / self.total >= self._next - 1e-9:
+            print(f"{self.desc}: {self.n}/{self.total} updates", file=sys.stderr, flush=True)
+            while self._next <= self.n / self.total + 1e-9:
+                self._next += 0.1
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+# ---------------------------------------------------------------------------- processes
+def headless() -> None:
+    """Pick MuJoCo's EGL backend unless the user chose one (must run before mujoco loads)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: SIGKILL this process when its parent dies (Linux prctl), and as a
+    fallback a thread that exits once the parent is gone (it may have died before prctl)."""
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
