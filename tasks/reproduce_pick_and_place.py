@@ -16,24 +16,21 @@ checkpoint per session under ``sessions/`` (a killed run resumes where it stoppe
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 import time
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import torch
+from torchdmp.tasks import cli
 
-from torchdmp.checkpoint import atomic_write_json
-from torchdmp.tasks import figures
-from torchdmp.tasks.pick_and_place import (
-    PickAndPlace,
-    PickAndPlaceConfig,
-    PickAndPlaceTask,
-    draw_side_view,
-)
-from torchdmp.tasks.runner import SessionResult, SessionSpec, run_session
+if TYPE_CHECKING:
+    from torchdmp.tasks.pick_and_place import PickAndPlace, PickAndPlaceConfig, PickAndPlaceTask
+    from torchdmp.tasks.runner import SessionResult
 
+PROG = "torchdmp-pick-and-place"
 EXPERIMENTS = ("up-hierarchical", "down-hierarchical", "up-shape", "up-goal", "up-greedy")
 COMPONENTS = ("grasp", "avoidance", "acceleration", "release_height")
 PAPER_FINDINGS = {
@@ -45,48 +42,105 @@ PAPER_FINDINGS = {
     "hierarchical_lowest_mean_and_variance": "hierarchical: lowest mean and variance (up)",
     "greedy_grasps_higher_and_exceeds_1": "greedy grasps higher and its cost goes above 1.0",
 }
+#: "converged": the last this many roll-outs lowered the mean cost by at most 10 % of the
+#: whole decrease (defined in roll-outs, so it holds for any K and number of updates)
+CONVERGENCE_ROLLOUTS = 10
+#: PickAndPlaceConfig's defaults, repeated so that --help need not import torch (a test
+#: checks that they agree)
+DEFAULTS: dict[str, Any] = {
+    "n_updates": 12,
+    "n_rollouts": 5,
+    "sigma_shape": 1.0,
+    "sigma_goal": 0.02,
+    "decay": 0.9,
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    d = PickAndPlaceConfig()
+    d = DEFAULTS
     p = argparse.ArgumentParser(
-        prog="torchdmp-pick-and-place",
+        prog=PROG,
         description="Reproduce the pick-and-place experiments (Stulp & Schaal 2011, section V).",
+        formatter_class=cli.HelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("runs/pick_and_place"))
+    p.add_argument("--out", type=Path, default=Path("runs/pick_and_place"), help="output folder")
     p.add_argument(
         "--experiments",
         nargs="+",
+        choices=EXPERIMENTS,
         default=list(EXPERIMENTS),
-        help=f"direction-strategy pairs, from {list(EXPERIMENTS)}",
+        metavar="EXPERIMENT",
+        help=f"direction-strategy pairs, from {' '.join(EXPERIMENTS)}",
     )
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    p.add_argument("--updates", type=int, default=d.n_updates)
-    p.add_argument("--rollouts", type=int, default=d.n_rollouts, help="K")
-    p.add_argument("--sigma-shape", type=float, default=d.sigma_shape)
-    p.add_argument("--sigma-goal", type=float, default=d.sigma_goal)
-    p.add_argument("--decay", type=float, default=d.decay)
-    p.add_argument("--figure-every", type=int, default=4)
+    p.add_argument(
+        "--seeds",
+        type=cli.seed,
+        nargs="+",
+        default=[0, 1, 2, 3, 4],
+        metavar="SEED",
+        help="one learning session per seed and experiment (distinct integers >= 0)",
+    )
+    p.add_argument(
+        "--updates", type=cli.integer(0), default=d["n_updates"], help="PI² updates per session"
+    )
+    p.add_argument(
+        "--rollouts",
+        type=cli.integer(2),
+        default=d["n_rollouts"],
+        help="K, roll-outs per update (>= 2)",
+    )
+    p.add_argument(
+        "--sigma-shape",
+        type=cli.positive_float,
+        default=d["sigma_shape"],
+        help="Σθ, exploration std of the shapes at update 0 (> 0)",
+    )
+    p.add_argument(
+        "--sigma-goal",
+        type=cli.nonnegative_float,
+        default=d["sigma_goal"],
+        help="Σg, exploration std of the goals at update 0, metres (>= 0)",
+    )
+    p.add_argument(
+        "--decay", type=cli.unit_interval, default=d["decay"], help="γ in (0, 1]: σ_u = σ γ^u"
+    )
+    p.add_argument(
+        "--figure-every",
+        type=cli.integer(0),
+        default=4,
+        help="log the side-view figure to TensorBoard every N updates (0: never)",
+    )
     p.add_argument("--no-video", action="store_true", help="skip the GIF videos")
-    p.add_argument("--no-tensorboard", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--jobs",
-        type=int,
+        type=cli.integer(1),
         default=2,
         help="learning sessions run in parallel processes (1: in this process)",
     )
-    p.add_argument("--crash-after", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--restart",
+        action="store_true",
+        help="discard the checkpoints of earlier runs in --out instead of resuming them",
+    )
+    p.add_argument("--crash-after", type=cli.integer(1), default=None, help=argparse.SUPPRESS)
     return p
 
 
-def parse_experiment(name: str) -> tuple[str, str]:
-    direction, _, strategy = name.partition("-")
-    PickAndPlaceConfig(direction=direction, strategy=strategy)  # validates both
-    return direction, strategy
+def run_config(base: PickAndPlaceConfig, sessions: dict[str, list[SessionResult]]) -> dict:
+    """results.json's ``config``: the settings shared by all sessions, with the experiments
+    and seeds actually run (not the config's single default direction, strategy and seed)."""
+    drop = ("direction", "strategy", "seed")
+    out = {k: v for k, v in base.to_dict().items() if k not in drop}
+    out["experiments"] = list(sessions)
+    out["seeds"] = sorted({r.spec.seed for runs in sessions.values() for r in runs})
+    return out
 
 
 def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
+    import numpy as np
+
     out: dict = {"rollouts_per_update": k, "experiments": {}}
     for name, runs in sessions.items():
         curves = np.array([[h["total"] for h in r.history] for r in runs])
@@ -107,13 +161,43 @@ def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
         }
         out["experiments"][name] = entry
     out["paper_findings"] = PAPER_FINDINGS
-    out["comparison"] = compare(out["experiments"])
+    out["comparison"] = compare(out["experiments"], k)
     return out
 
 
-def compare(ex: dict) -> dict:
-    """The paper's findings checked on our numbers (each with the figures it rests on)."""
+def convergence(curves: dict[str, Any], k: int) -> dict:
+    """The convergence check on mean learning curves (index u = after u updates), defined in
+    roll-outs: over the last ``CONVERGENCE_ROLLOUTS`` roll-outs (rounded up to whole updates)
+    the mean cost fell by at most 10 % of its whole decrease. Undefined (``holds`` None)
+    when the run has no more updates than that window."""
+    window = max(1, math.ceil(CONVERGENCE_ROLLOUTS / k))
+    n_updates = min(len(c) for c in curves.values()) - 1
+    if n_updates <= window:
+        return {
+            "holds": None,
+            "reason": f"needs more than {window} updates ({window * k} roll-outs) to judge; "
+            f"this run has {n_updates}",
+        }
+    drop = {n: float(c[0] - c[-1]) for n, c in curves.items()}
+    late = {n: float(c[-1 - window] - c[-1]) for n, c in curves.items()}
+    return {
+        "holds": all(late[n] <= 0.1 * max(drop[n], 1e-12) for n in curves),
+        "total_decrease": drop,
+        "decrease_in_last_rollouts": late,
+        "window_rollouts": window * k,
+    }
+
+
+def compare(ex: dict, k: int = 5) -> dict:
+    """The paper's findings checked on our numbers (each with the figures it rests on).
+
+    A finding that this run cannot judge (no updates, or too few for the convergence window)
+    has ``holds`` None and a ``reason``.
+    """
+    import numpy as np
+
     checks: dict = {}
+    n_updates = min((len(e["learning_curves"][0]) - 1 for e in ex.values()), default=0)
 
     def mean_final(name: str, feature: str) -> float:
         return float(np.mean([c[-1] for c in ex[name]["features"][feature]]))
@@ -128,13 +212,7 @@ def compare(ex: dict) -> dict:
     hier = [n for n in ("up-hierarchical", "down-hierarchical") if n in ex]
     if hier:
         last = {n: np.array(ex[n]["learning_curves"]).mean(0) for n in hier}
-        drop = {n: float(c[0] - c[-1]) for n, c in last.items()}
-        late = {n: float(c[-3] - c[-1]) for n, c in last.items()}  # last 10 roll-outs
-        checks["converged_by_60_rollouts"] = {
-            "holds": all(late[n] <= 0.1 * max(drop[n], 1e-12) for n in hier),
-            "total_decrease": drop,
-            "decrease_in_last_two_updates": late,
-        }
+        checks["converged_by_60_rollouts"] = convergence(last, k)
         share = {
             n: ex[n]["components"]["acceleration"][0] + ex[n]["components"]["acceleration"][1]
             for n in hier
@@ -184,6 +262,9 @@ def compare(ex: dict) -> dict:
             "t_F1": t1g,
             "greedy_max_mean_cost": float(greedy_curve.max()),
         }
+    if n_updates == 0:  # nothing was learned: no trend can be judged
+        for key in checks:
+            checks[key] = {"holds": None, "reason": "no updates were run"}
     return checks
 
 
@@ -193,6 +274,11 @@ def write_figures(
     sessions: dict[str, list[SessionResult]],
     tasks: dict[str, PickAndPlaceTask],
 ) -> None:
+    import numpy as np
+
+    from torchdmp.tasks import figures
+    from torchdmp.tasks.pick_and_place import draw_side_view
+
     ex = results["experiments"]
     k = results["rollouts_per_update"]
     hier = {
@@ -269,6 +355,7 @@ def write_figures(
 def write_videos(
     out: Path, sessions: dict[str, list[SessionResult]], tasks: dict[str, PickAndPlaceTask]
 ) -> list[str]:
+    from torchdmp.checkpoint import temporary_path
     from torchdmp.robot.render import render_rollout_gif
 
     written = []
@@ -279,53 +366,100 @@ def write_videos(
         for label, seq in (("initial", task.make_sequence()), ("learned", sessions[n][0].sequence)):
             outcome = task.world.run(seq)
             path = out / f"video_{n.split('-')[0]}_{label}.gif"
-            tmp = path.with_name(f".{path.name}.tmp.gif")
-            render_rollout_gif(tmp, outcome.execution.qpos[0].numpy(), fps=15)
-            tmp.replace(path)
+            tmp = temporary_path(path, ".gif")
+            try:
+                render_rollout_gif(tmp, outcome.execution.qpos[0].numpy(), fps=15)
+                tmp.replace(path)
+            finally:
+                tmp.unlink(missing_ok=True)
             written.append(path.name)
     return written
+
+
+def videos_or_warning(
+    out: Path, sessions: dict[str, list[SessionResult]], tasks: dict[str, PickAndPlaceTask]
+) -> list[str]:
+    """:func:`write_videos`, or one warning line when this machine cannot render (no
+    display and no EGL/OSMesa): the learning's results are kept either way."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # GLFW's own multi-line warnings
+            return write_videos(out, sessions, tasks)
+    except Exception as err:  # mujoco.FatalError, OpenGL import errors, ...
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        print(
+            f"{PROG}: warning: videos skipped, MuJoCo cannot render here "
+            f"(MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: {reason}); "
+            "set MUJOCO_GL to egl or osmesa, or pass --no-video",
+            file=sys.stderr,
+        )
+        return []
 
 
 _WORLDS: dict[str, PickAndPlace] = {}
 
 
-def _name(config: PickAndPlaceConfig) -> str:
-    return f"{config.direction}-{config.strategy}"
+class Session:
+    """One planned learning session: its config, spec, settings and folders (picklable, for
+    worker processes)."""
 
+    def __init__(self, out: Path, config: PickAndPlaceConfig, seed: int) -> None:
+        from torchdmp.tasks.runner import SessionSpec, session_settings
 
-def _bar_updater(bar):
-    return None if bar is None else (lambda: bar.update(1))
+        self.config = config
+        self.name = f"{config.direction}-{config.strategy}"
+        self.seed = seed
+        self.spec = SessionSpec(
+            strategy=config.strategy,
+            seed=seed,
+            n_updates=config.n_updates,
+            n_rollouts=config.n_rollouts,
+            decay=config.decay,
+            eliteness=config.eliteness,
+        )
+        self.settings = session_settings(config.to_dict(), self.spec)
+        self.dir = out / "sessions" / f"{self.name}_seed{seed}"
+        self.tensorboard = out / "tensorboard" / self.name / f"seed{seed}"
 
 
 def _run_job(
-    job, *, out: Path, tensorboard: bool, figure_every: int, crash_after: int | None, on_update=None
+    session: Session,
+    *,
+    tensorboard: bool,
+    figure_every: int,
+    crash_after: int | None,
+    on_update=None,
 ) -> tuple[SessionResult, float]:
     """One learning session (also in a worker process, where the simulator is built once)."""
+    import torch
+
+    from torchdmp.tasks.pick_and_place import PickAndPlace, PickAndPlaceTask
+    from torchdmp.tasks.runner import run_session
+
     torch.set_num_threads(1)
-    config, seed = job
+    config = session.config
     if config.direction not in _WORLDS:
         _WORLDS[config.direction] = PickAndPlace(config)
     task = PickAndPlaceTask(config, _WORLDS[config.direction])
-    name = _name(config)
-    spec = SessionSpec(
-        strategy=config.strategy,
-        seed=seed,
-        n_updates=config.n_updates,
-        n_rollouts=config.n_rollouts,
-        decay=config.decay,
-        eliteness=config.eliteness,
-    )
     t0 = time.perf_counter()
     result = run_session(
         task,
-        spec,
-        out / "sessions" / f"{name}_seed{seed}",
-        tensorboard_dir=out / "tensorboard" / name / f"seed{seed}" if tensorboard else None,
+        session.spec,
+        session.dir,
+        tensorboard_dir=session.tensorboard if tensorboard else None,
         figure_every=figure_every,
         on_update=on_update,
         crash_after=crash_after,
+        settings=session.settings,
     )
     return result, time.perf_counter() - t0
+
+
+def _worker_init(parent_pid: int) -> None:
+    cli.headless()
+    cli.die_with_parent(parent_pid)
 
 
 def print_table(results: dict) -> None:
@@ -337,13 +471,78 @@ def print_table(results: dict) -> None:
             f"{e['placed_fraction']:>8.0%}"
         )
     for key, check in results["comparison"].items():
-        print(f"  {PAPER_FINDINGS[key]}: {'holds' if check['holds'] else 'does NOT hold'}")
+        if check["holds"] is None:
+            verdict = f"not judged ({check['reason']})"
+        else:
+            verdict = "holds" if check["holds"] else "does NOT hold"
+        print(f"  {PAPER_FINDINGS[key]}: {verdict}")
+
+
+def find_checkpoints(plan: list[Session]) -> list:
+    """The resumable checkpoints of the planned sessions; exits with one line if one is
+    unreadable or was made under other settings."""
+    from torchdmp.exceptions import CheckpointError
+    from torchdmp.tasks.runner import inspect_session
+
+    found = []
+    for session in plan:
+        try:
+            status = inspect_session(session.dir, session.settings)
+        except CheckpointError as err:
+            cli.fail(PROG, str(err), code=2 if "other settings" in str(err) else 1)
+        if status is not None:
+            found.append(status)
+    return found
+
+
+def run_sessions(
+    plan: list[Session], args: argparse.Namespace, bar: cli.Progress
+) -> dict[tuple[str, int], tuple[SessionResult, float]]:
+    """Run the planned sessions, in this process (``--jobs 1``) or in worker processes that
+    die with this one."""
+    run = partial(
+        _run_job,
+        tensorboard=not args.no_tensorboard,
+        figure_every=args.figure_every,
+        crash_after=args.crash_after,
+    )
+    finished: dict[tuple[str, int], tuple[SessionResult, float]] = {}
+    if args.jobs == 1:
+        for s in plan:
+            finished[(s.name, s.seed)] = run(s, on_update=bar.update)
+        return finished
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(
+        min(args.jobs, len(plan)) or 1,
+        mp_context=mp.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    ) as pool:
+        futures = {pool.submit(run, s): s for s in plan}
+        for future in as_completed(futures):
+            s = futures[future]
+            result, seconds = future.result()
+            finished[(s.name, s.seed)] = (result, seconds)
+            bar.update(s.config.n_updates - result.resumed_from)
+    return finished
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    cli.headless()  # before MuJoCo is first imported: render without a display
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    cli.check_unique(parser, "--experiments", args.experiments)
+    cli.check_unique(parser, "--seeds", args.seeds)
+    cli.check_out(parser, args.out)
+    cli.require_modules(PROG, {"matplotlib": "sim", "mujoco": "sim", "numpy": "sim"})
+    if not args.no_tensorboard:
+        cli.require_modules(PROG, {"tensorboard": "monitor"})
+    from torchdmp.exceptions import InvalidArgumentError, TorchDMPError
+    from torchdmp.tasks.pick_and_place import PickAndPlaceConfig
+
     try:
-        experiments = [parse_experiment(e) for e in args.experiments]
         base = PickAndPlaceConfig(
             n_updates=args.updates,
             n_rollouts=args.rollouts,
@@ -351,69 +550,60 @@ def main(argv: list[str] | None = None) -> int:
             sigma_goal=args.sigma_goal,
             decay=args.decay,
         )
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    except InvalidArgumentError as err:
+        parser.error(str(err))
+    import numpy as np
+    import torch
+
+    from torchdmp.checkpoint import atomic_write_json
+    from torchdmp.tasks.pick_and_place import PickAndPlace, PickAndPlaceTask
+
     torch.set_num_threads(1)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=len(experiments) * len(args.seeds) * base.n_updates,
-            desc="pick-and-place",
-            unit="update",
-        )
-    start = time.perf_counter()
-    jobs = []
-    for direction, strategy in experiments:
+    plan = []
+    for name in args.experiments:
+        direction, _, strategy = name.partition("-")
         config = base.replace(direction=direction, strategy=strategy)
-        for seed in args.seeds:
-            jobs.append((config, seed))
-    run = partial(
-        _run_job,
-        out=out,
-        tensorboard=not args.no_tensorboard,
-        figure_every=args.figure_every,
-        crash_after=args.crash_after,
-    )
-    finished: dict[tuple[str, int], tuple[SessionResult, float]] = {}
-    if args.jobs == 1:
-        for job in jobs:
-            finished[(_name(job[0]), job[1])] = run(job, on_update=_bar_updater(bar))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(run, job): job for job in jobs}
-            for future in as_completed(futures):
-                config, seed = futures[future]
-                finished[(_name(config), seed)] = future.result()
-                if bar is not None:
-                    bar.update(config.n_updates)
-    if bar is not None:
+        plan += [Session(out, config, seed) for seed in args.seeds]
+    found = [] if args.restart else find_checkpoints(plan)
+    lock = cli.prepare_out(PROG, out)  # noqa: F841 (held until the process ends)
+    if args.restart:
+        cli.discard([p for s in plan for p in (s.dir, s.tensorboard)])
+    total_updates = len(plan) * base.n_updates
+    report = cli.resume_report(found, total_updates, out / "sessions")
+    if report:
+        print(report, file=sys.stderr)
+    bar = cli.Progress(total_updates, "pick-and-place", enabled=not args.no_progress)
+    bar.update(sum(f.updates for f in found))
+    start = time.perf_counter()
+    try:
+        finished = run_sessions(plan, args, bar)
+    except TorchDMPError as err:
         bar.close()
+        cli.fail(PROG, str(err))
+    except KeyboardInterrupt:
+        bar.close()
+        cli.fail(PROG, "interrupted; run the same command again to resume", code=130)
+    bar.close()
     tasks: dict[str, PickAndPlaceTask] = {}
     worlds: dict[str, PickAndPlace] = {}
     sessions: dict[str, list[SessionResult]] = {}
     timing: dict[str, list[float]] = {}
-    for config, seed in jobs:
-        name = _name(config)
-        if name not in tasks:
-            if config.direction not in worlds:
-                worlds[config.direction] = PickAndPlace(config)
-            tasks[name] = PickAndPlaceTask(config, worlds[config.direction])
-        result, seconds = finished[(name, seed)]
-        sessions.setdefault(name, []).append(result)
-        timing.setdefault(name, []).append(seconds)
+    for s in plan:
+        if s.name not in tasks:
+            if s.config.direction not in worlds:
+                worlds[s.config.direction] = _WORLDS.get(s.config.direction) or PickAndPlace(
+                    s.config
+                )
+            tasks[s.name] = PickAndPlaceTask(s.config, worlds[s.config.direction])
+        result, seconds = finished[(s.name, s.seed)]
+        sessions.setdefault(s.name, []).append(result)
+        timing.setdefault(s.name, []).append(seconds)
     results = summarise(sessions, base.n_rollouts)
-    results["config"] = base.to_dict()
+    results["config"] = run_config(base, sessions)
     atomic_write_json(out / "results.json", results)
     write_figures(out, results, sessions, tasks)
-    videos = [] if args.no_video else write_videos(out, sessions, tasks)
+    videos = [] if args.no_video else videos_or_warning(out, sessions, tasks)
     print_table(results)
     learned = [t for ts in timing.values() for t in ts]
     elapsed = time.perf_counter() - start
