@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 import torch
 
+from torchdmp import _checks
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, UnreachableError
 from torchdmp.robot.model import (
     GRASP_SITE,
@@ -159,6 +160,26 @@ def _reach_geometry() -> tuple[np.ndarray, float, np.ndarray]:
     return shoulder, reach, offset
 
 
+def _numeric(value: object, name: str, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``value`` (tensor, array, nested sequence) as a real tensor, or a clear error."""
+    if isinstance(value, str | bytes) or value is None:
+        raise InvalidArgumentError(f"{name} must be a numeric array, got {value!r}")
+    try:
+        t = value if torch.is_tensor(value) else torch.as_tensor(np.asarray(value))
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise InvalidArgumentError(f"{name} must be a numeric array, got {value!r}") from err
+    if (
+        t.is_complex()
+        or t.dtype == torch.bool
+        or not (
+            t.is_floating_point()
+            or t.dtype in (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
+        )
+    ):
+        raise InvalidArgumentError(f"{name} must hold real numbers, got dtype {t.dtype}")
+    return t.to(dtype=dtype, device=device)
+
+
 class TaskSpaceMapper:
     """Map batched grasp-site trajectories to WAM joint trajectories (see module docstring).
 
@@ -199,8 +220,19 @@ class TaskSpaceMapper:
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
     ) -> None:
-        if not dt > 0.0:
-            raise InvalidArgumentError(f"dt must be > 0, got {dt}")
+        dt = _checks.positive_float("dt", dt)
+        if dtype not in (torch.float32, torch.float64):
+            raise InvalidArgumentError(
+                f"dtype must be torch.float32 or torch.float64, got {dtype!r}"
+            )
+        try:
+            device = torch.device(device)
+        except (RuntimeError, TypeError) as err:
+            raise InvalidArgumentError(f"device must name a torch device, got {device!r}") from err
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise InvalidArgumentError(f"device {device} requested, but CUDA is not available")
+        if device.type not in ("cpu", "cuda"):
+            raise InvalidArgumentError(f"device must be 'cpu' or a CUDA device, got {device}")
         if on_unreachable not in ("raise", "report"):
             raise InvalidArgumentError(
                 f"on_unreachable must be 'raise' or 'report', got {on_unreachable!r}"
@@ -215,8 +247,7 @@ class TaskSpaceMapper:
             ("limit_gain", limit_gain),
             ("tolerance", tolerance),
         ):
-            if not (np.isfinite(value) and value >= 0.0):
-                raise InvalidArgumentError(f"{name} must be finite and >= 0, got {value}")
+            _checks.nonnegative_float(name, value)
         self.dtype, self.device = dtype, torch.device(device)
         self.dt = float(dt)
         self.chain = build_arm_chain(GRASP_SITE, dtype=dtype, device=device)
@@ -257,8 +288,7 @@ class TaskSpaceMapper:
 
     # ------------------------------------------------------------------ helpers
     def _as_tensor(self, value: object, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        t = torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value)
-        t = t.to(dtype=self.dtype, device=self.device)
+        t = _numeric(value, name, self.dtype, self.device)
         if tuple(t.shape) != shape:
             raise InvalidArgumentError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
         if not torch.isfinite(t).all():
@@ -267,7 +297,7 @@ class TaskSpaceMapper:
 
     def forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Grasp-site position (..., 3) and orientation (..., 3, 3) for joints q (..., 7)."""
-        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        q = _numeric(q, "q", self.dtype, self.device)
         if q.shape[-1:] != (7,):
             raise InvalidArgumentError(f"q must have shape (..., 7), got {tuple(q.shape)}")
         batch = q.shape[:-1]
@@ -276,7 +306,7 @@ class TaskSpaceMapper:
 
     def jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """Geometric Jacobian (..., 6, 7) of the grasp site, [linear; angular], world frame."""
-        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        q = _numeric(q, "q", self.dtype, self.device)
         if q.shape[-1:] != (7,):
             raise InvalidArgumentError(f"q must have shape (..., 7), got {tuple(q.shape)}")
         batch = q.shape[:-1]
@@ -395,8 +425,8 @@ class TaskSpaceMapper:
         clipped = torch.minimum(torch.maximum(q, self.lower), self.upper)
         return clipped, (clipped != q).any(dim=-1)
 
-    def _check_positions(self, positions: object) -> torch.Tensor:
-        return torch.as_tensor(positions).to(dtype=self.dtype, device=self.device)
+    def _check_positions(self, positions: object, name: str = "positions") -> torch.Tensor:
+        return _numeric(positions, name, self.dtype, self.device)
 
     def _check_reach(self, targets: torch.Tensor) -> torch.Tensor:
         """(..., 3) targets -> (...) bool: wrist centre within the arm's reach."""
@@ -434,14 +464,16 @@ class TaskSpaceMapper:
             UnreachableError: (``on_unreachable="raise"``) a target beyond reach or not
                 reached within ``self.tolerance``.
         """
-        x = self._check_positions(position)
+        iterations = _checks.positive_int("iterations", iterations)
+        tol = _checks.positive_float("tol", tol)
+        max_step = _checks.positive_float("max_step", max_step)
+        x = self._check_positions(position, "position")
         single = x.ndim == 1
         if single:
             x = x.unsqueeze(0)
         if x.ndim != 2 or x.shape[-1] != 3:
             raise InvalidArgumentError(
-                "position must have shape (K, 3) or (3,), "
-                f"got {tuple(torch.as_tensor(position).shape)}"
+                f"position must have shape (K, 3) or (3,), got {tuple(x.shape)}"
             )
         if not torch.isfinite(x).all():
             raise NonFiniteError("position contains NaN or inf")
@@ -539,14 +571,12 @@ class TaskSpaceMapper:
     def _initial_guess(self, q_guess: object, k: int, name: str) -> torch.Tensor:
         if q_guess is None:
             return self.rest_posture.expand(k, 7).clone()
-        q = torch.as_tensor(q_guess).to(dtype=self.dtype, device=self.device)
+        q = _numeric(q_guess, name, self.dtype, self.device)
+        shape = tuple(q.shape)
         if q.ndim == 1:
             q = q.unsqueeze(0)
         if q.ndim != 2 or q.shape[-1] != 7 or q.shape[0] not in (1, k):
-            raise InvalidArgumentError(
-                f"{name} must have shape ({k}, 7) or (7,), "
-                f"got {tuple(torch.as_tensor(q_guess).shape)}"
-            )
+            raise InvalidArgumentError(f"{name} must have shape ({k}, 7) or (7,), got {shape}")
         if not torch.isfinite(q).all():
             raise NonFiniteError(f"{name} contains NaN or inf")
         if ((q < self.lower - 1e-9) | (q > self.upper + 1e-9)).any():
@@ -580,8 +610,7 @@ class TaskSpaceMapper:
         x = self._check_positions(positions)
         if x.ndim != 3 or x.shape[-1] != 3 or x.shape[1] < 2 or x.shape[0] < 1:
             raise InvalidArgumentError(
-                f"positions must have shape (K, T, 3) with K >= 1 and T >= 2, "
-                f"got {tuple(torch.as_tensor(positions).shape)}"
+                f"positions must have shape (K, T, 3) with K >= 1 and T >= 2, got {tuple(x.shape)}"
             )
         if not torch.isfinite(x).all():
             raise NonFiniteError("positions contains NaN or inf")

@@ -30,6 +30,7 @@ import mujoco.rollout
 import numpy as np
 import torch
 
+from torchdmp import _checks
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
 from torchdmp.robot.model import (
     ARM_JOINTS,
@@ -116,6 +117,12 @@ class MujocoExecutor:
         feedforward: bool = True,
         max_speed: float = 100.0,
     ) -> None:
+        control_dt = _checks.positive_float("control_dt", control_dt)
+        max_speed = _checks.positive_float("max_speed", max_speed)
+        if nthread is not None:
+            nthread = _checks.positive_int("nthread", nthread)
+        if not isinstance(feedforward, bool | np.bool_):
+            raise InvalidArgumentError(f"feedforward must be True or False, got {feedforward!r}")
         self.model = load_scene_model()
         m = self.model
         ratio = control_dt / m.opt.timestep
@@ -172,7 +179,12 @@ class MujocoExecutor:
 
     # ------------------------------------------------------------------ setup helpers
     def _set_gains(self, ids: np.ndarray, gains: object, name: str, *, position: bool) -> None:
-        g = np.asarray(gains, dtype=float)
+        try:
+            g = np.asarray(gains, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidArgumentError(
+                f"{name} must be 7 finite non-negative gains, got {gains!r}"
+            ) from None
         if g.shape != (7,) or not np.all(np.isfinite(g)) or np.any(g < 0):
             raise InvalidArgumentError(f"{name} must be 7 finite non-negative gains, got {g!r}")
         self.model.actuator_gainprm[ids, 0] = g
@@ -254,8 +266,13 @@ class MujocoExecutor:
     def _validate(self, q: object, qd: object, qdd: object, hand: object) -> tuple[np.ndarray, ...]:
         arrays = []
         for name, value in (("q", q), ("qd", qd), ("qdd", qdd), ("hand", hand)):
-            a = value.detach().cpu().numpy() if torch.is_tensor(value) else np.asarray(value)
-            if not np.issubdtype(a.dtype, np.number):
+            try:
+                a = value.detach().cpu().numpy() if torch.is_tensor(value) else np.asarray(value)
+            except (TypeError, ValueError, RuntimeError) as err:
+                raise InvalidArgumentError(
+                    f"{name} must be a numeric array, got {value!r}"
+                ) from err
+            if not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
                 raise InvalidArgumentError(f"{name} must be numeric, got dtype {a.dtype}")
             arrays.append(np.ascontiguousarray(a, dtype=np.float64))
         q_, qd_, qdd_, hand_ = arrays
