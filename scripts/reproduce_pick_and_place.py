@@ -1,7 +1,9 @@
 """Reproduce the pick-and-place experiments (section V, Figs. 10–12). Same as
 ``torchdmp-pick-and-place``.
 
-    MUJOCO_GL=egl python scripts/reproduce_pick_and_place.py --out runs/pick_and_place
+    python scripts/reproduce_pick_and_place.py --out runs/pick_and_place
+
+(MuJoCo renders with EGL unless MUJOCO_GL says otherwise; main() sets that default too.)
 """
 
 import os
