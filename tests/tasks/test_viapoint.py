@@ -84,16 +84,18 @@ def test_bad_configuration_is_refused(change: dict, word: str) -> None:
 
 
 def test_cli_refuses_bad_input(tmp_path, capsys) -> None:
-    assert reproduce_viapoint.main(["--out", str(tmp_path), "--strategies", "bogus"]) == 2
-    assert "unknown strategy" in capsys.readouterr().err
-    assert reproduce_viapoint.main(["--out", str(tmp_path), "--rollouts", "1"]) == 2
-    assert "n_rollouts" in capsys.readouterr().err
-    assert reproduce_viapoint.main(["--out", str(tmp_path), "--via-times", "0.7", "2.0"]) == 2
-    assert "via_times" in capsys.readouterr().err
-    assert reproduce_viapoint.main(["--out", str(tmp_path), "--viapoints", "0.1,0.2", "0.3"]) == 2
-    assert "viapoints[1]" in capsys.readouterr().err
-    with pytest.raises(SystemExit):  # not numbers at all: argparse refuses
-        reproduce_viapoint.main(["--viapoints", "a,b", "0.3,0.4"])
+    def refused(*args: str) -> str:
+        with pytest.raises(SystemExit) as info:
+            reproduce_viapoint.main(["--out", str(tmp_path / "out"), *args])
+        assert info.value.code == 2
+        return capsys.readouterr().err
+
+    assert "invalid choice: 'bogus'" in refused("--strategies", "bogus")
+    assert "argument --rollouts" in refused("--rollouts", "1")
+    assert "via_times" in refused("--via-times", "0.7", "0.995")
+    assert "argument --viapoints" in refused("--viapoints", "0.1,0.2", "0.3")
+    assert "argument --viapoints" in refused("--viapoints", "a,b", "0.3,0.4")
+    assert not (tmp_path / "out").exists()
 
 
 def test_short_reproduction_writes_valid_results(tmp_path) -> None:
