@@ -10,7 +10,11 @@ ignored by the cost) by Nelder–Mead on
 
 where ``ours_c`` is the mean final cost over ``--seeds`` learning sessions run in memory
 (same settings as the reproduction: K = 8, 40 updates, γ = 0.95, …; fixed seeds, so the
-objective is deterministic). It prints the best points, the objective and the five numbers,
+objective is deterministic). With ``--random N`` a global stage comes first: N points drawn
+uniformly in [0.3, 1.1]² for each of the three points are scored on the two totals that
+depend most on the geometry (initial and goal-only), the best ``--candidates`` of them are
+scored on all five, and Nelder–Mead starts from the best of those (else from the
+defaults). It prints the best points, the objective and the five numbers,
 and writes them to ``--out`` as JSON. Then check mechanisms A–D with
 ``torchdmp-viapoint --start … --subgoal … --end …`` (5 seeds) before adopting the fit.
 
@@ -37,6 +41,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="sessions per cost")
     p.add_argument("--evaluations", type=int, default=120, help="objective evaluations at most")
     p.add_argument("--out", type=Path, default=Path("runs/viapoint_fit.json"), help="result file")
+    p.add_argument("--random", type=int, default=0, help="points of the global stage (0: none)")
+    p.add_argument("--candidates", type=int, default=8, help="global-stage points scored fully")
+    p.add_argument("--seed", type=int, default=0, help="seed of the global stage's draws")
     args = p.parse_args(argv)
     if args.evaluations < 1:
         p.error(f"--evaluations must be >= 1, got {args.evaluations}")
@@ -65,8 +72,8 @@ def session_cost(config, seed: int) -> float:
     return task.evaluate(seq)["total"]
 
 
-def totals(points, seeds) -> dict[str, float]:
-    """The five totals for start/subgoal/end (x, y) = ``points`` (6,)."""
+def totals(points, seeds, strategies=STRATEGIES) -> dict[str, float]:
+    """The totals (initial and ``strategies``) for start/subgoal/end (x, y) = ``points``."""
     import numpy as np
 
     from torchdmp.tasks.viapoint import ViapointConfig, initial_cost
@@ -75,7 +82,7 @@ def totals(points, seeds) -> dict[str, float]:
     start, sub, end = ((float(points[i]), float(points[i + 1]), z) for i in (0, 2, 4))
     base = ViapointConfig(start=start, subgoal=sub, end=end)
     out = {"initial": initial_cost(base)}
-    for strategy in STRATEGIES:
+    for strategy in strategies:
         cfg = base.replace(strategy=strategy)
         out[strategy] = float(np.mean([session_cost(cfg, s) for s in seeds]))
     return out
@@ -111,6 +118,25 @@ def main(argv: list[str] | None = None) -> int:
         )
         return value
 
+    stage: list[dict] = []
+    if args.random > 0:
+        rng = np.random.default_rng(args.seed)
+        for n in range(args.random):
+            x = rng.uniform(0.3, 1.1, size=6)
+            t = totals(x, args.seeds, strategies=("goal",))
+            score = sum(((t[c] - PAPER[c]) / PAPER[c]) ** 2 for c in ("initial", "goal"))
+            stage.append({"points": x.tolist(), "totals": t, "score": score})
+            if (n + 1) % 20 == 0:
+                best = min(stage, key=lambda e: e["score"])
+                t = best["totals"]
+                print(
+                    f"global [{n + 1}/{args.random}] best initial+goal score {best['score']:.4f}"
+                    f" (initial {t['initial']:.1f}, goal {t['goal']:.1f})",
+                    flush=True,
+                )
+        for e in sorted(stage, key=lambda e: e["score"])[: args.candidates]:
+            f(np.array(e["points"]))
+        x0 = np.array(min(log, key=lambda e: e["objective"])["points"])
     res = minimize(
         f,
         x0,
@@ -123,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         "objective": "sum over the five totals of ((ours - paper) / paper)^2",
         "seeds": args.seeds,
         "evaluations": len(log),
-        "start_point": {"points": x0.tolist(), **log[0]},
+        "global_stage": {"points": args.random, "candidates": args.candidates, "seed": args.seed},
+        "defaults": {"points": [*d.start[:2], *d.subgoal[:2], *d.end[:2]]},
+        "first_evaluation": log[0],
         "best": best,
         "paper": PAPER,
         "converged": bool(res.success),

@@ -404,10 +404,12 @@ class PI2(Optimizer):
             raise InvalidArgumentError(
                 f"{where}: shape group 'activations' must be finite and >= 0"
             )
-        if not bool(((a * a).sum(-1) > 0).all()):
+        # a time step with no active kernel (a DMP's settling phase) has M_t = 0 (θ has no
+        # effect there); a kernel never active would leave Eq. 11's average undefined
+        if not bool((a.sum(0) > 0).all()):
             raise InvalidArgumentError(
-                f"{where}: shape group 'activations' has a time step where every kernel is "
-                "zero (the projection M_t of Eq. 8 is undefined there)"
+                f"{where}: shape group 'activations' has a kernel that is zero at every time "
+                "step (the time average of Eq. 11 is undefined for it)"
             )
         return a
 
