@@ -35,8 +35,9 @@ PROG = "torchdmp-viapoint"
 STRATEGY_ORDER = ("shape", "goal", "greedy", "hierarchical")
 #: The paper's total costs (section IV, Figs. 6–8).
 PAPER = {"initial": 191.0, "shape": 49.0, "goal": 66.0, "greedy": 43.0, "hierarchical": 40.0}
-#: v0.1 (primitives ending away from their goals: Eq. 2 literally, no settling phase), 5 seeds,
-#: sample std; rerun with ``--forcing-end decay --settling-time 0``.
+#: v0.1 (primitives ending away from their goals: Eq. 2 literally, no settling phase; v0.1's
+#: points), 5 seeds, sample std; rerun with ``--forcing-end decay --settling-time 0 --start
+#: 0.88,0.67,0.3 --subgoal 0.53,0.72,0.3 --end 0.71,0.99,0.3``.
 BEFORE = {
     "initial": 192.6,
     "shape": (50.8, 3.4),
@@ -56,9 +57,9 @@ DEFAULTS: dict[str, Any] = {
     "eliteness": 10.0,
     "viapoints": ((0.65, 0.75), (0.55, 0.85)),
     "via_times": (0.7, 0.3),
-    "start": (0.88, 0.67, 0.3),
-    "subgoal": (0.53, 0.72, 0.3),
-    "end": (0.71, 0.99, 0.3),
+    "start": (0.813, 0.556, 0.3),
+    "subgoal": (0.511, 0.801, 0.3),
+    "end": (0.330, 1.005, 0.3),
     "forcing_end": "vanish",
     "settling_time": None,
 }
