@@ -35,9 +35,16 @@ EXPERIMENTS = ("up-hierarchical", "down-hierarchical", "up-shape", "up-goal", "u
 COMPONENTS = ("grasp", "avoidance", "acceleration", "release_height")
 #: v0.1 (primitives ending away from their goals, only the target shelf's top exempt, the
 #: field on after the release), 5 seeds × 60 roll-outs: final cost mean and sample std, and
-#: the number of sessions ending with the object upright. Rerun with ``--forcing-end decay
-#: --settling-time 0 --exempt-tops target --avoid-after-release``.
-BEFORE: dict = {}
+#: the number of sessions ending with the object upright (v0.1 reported the population std;
+#: converted here, ×√(5/4)). Rerun with ``--forcing-end decay --settling-time 0 --exempt-tops
+#: target --avoid-after-release --release-duration 0.5 --transport-duration 2.5``.
+BEFORE: dict = {
+    "up-hierarchical": {"mean": 0.63, "std": 0.17, "standing": "2/5"},
+    "down-hierarchical": {"mean": 1.63, "std": 0.12, "standing": "5/5"},
+    "up-shape": {"mean": 0.35, "std": 0.02, "standing": "2/5"},
+    "up-goal": {"mean": 0.71, "std": 0.21, "standing": "3/5"},
+    "up-greedy": {"mean": 1.99, "std": 1.95, "standing": "1/5"},
+}
 PAPER_FINDINGS = {
     "converged_by_60_rollouts": "costs converge after about 60 roll-outs",
     "residual_is_acceleration": "the residual cost is due to the end-effector acceleration",
