@@ -302,7 +302,8 @@ def test_reprs_are_short_and_informative() -> None:
     assert len(text) < 800, len(text)
     assert "strategy='shape'" in text and "n_rollouts=5" in text
     assert "group 1: goal of primitive 0" in text and "not explored" in text
-    assert "T=750" in text  # the activations are summarised, not printed
+    assert seq[0].n_samples == 750 + 375  # 2.5 s of movement, 1.25 s of settling
+    assert "T=1125" in text  # the activations are summarised, not printed
     with opt.explore():
         out = seq()
     result = opt.step([(p.positions**2).sum(-1) for p in out.primitives])

@@ -404,10 +404,12 @@ class PI2(Optimizer):
             raise InvalidArgumentError(
                 f"{where}: shape group 'activations' must be finite and >= 0"
             )
-        if not bool(((a * a).sum(-1) > 0).all()):
+        # rows of zeros are allowed: the settling phase of a DMP, where θ has no effect
+        # (M_t = 0 there, see pi2_updates.projected_noise_coefficients); all rows zero is not
+        if not bool(((a * a).sum(-1) > 0).any()):
             raise InvalidArgumentError(
-                f"{where}: shape group 'activations' has a time step where every kernel is "
-                "zero (the projection M_t of Eq. 8 is undefined there)"
+                f"{where}: shape group 'activations' is zero at every time step (no kernel is "
+                "ever active, so θ could not be learned)"
             )
         return a
 
