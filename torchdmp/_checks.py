@@ -112,3 +112,47 @@ def as_tensor(
             expected = "(*batch, " + ", ".join(str(s) for s in shape_suffix) + ")"
             raise InvalidArgumentError(f"{name} must have shape {expected}, got {tuple(out.shape)}")
     return out
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes in readable units, e.g. '5.4 GB' (powers of 1000)."""
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} bytes"
+
+
+def available_memory(device: torch.device) -> int | None:
+    """Bytes that an allocation on ``device`` may still use, or None if unknown.
+
+    CPU (Linux): MemAvailable + SwapFree of /proc/meminfo. CUDA: the free device memory plus
+    what PyTorch's caching allocator holds but does not use.
+    """
+    if device.type == "cpu":
+        try:
+            with open("/proc/meminfo", encoding="ascii") as fh:
+                fields = dict(line.split(":", 1) for line in fh if ":" in line)
+            kib = sum(
+                int(fields[k].split()[0]) for k in ("MemAvailable", "SwapFree") if k in fields
+            )
+        except (OSError, ValueError, IndexError):
+            return None
+        return 1024 * kib if "MemAvailable" in fields else None
+    if device.type == "cuda":
+        try:
+            free, _ = torch.cuda.mem_get_info(device)
+            cached = torch.cuda.memory_reserved(device) - torch.cuda.memory_allocated(device)
+        except (RuntimeError, AssertionError):
+            return None
+        return int(free + cached)
+    return None
+
+
+def is_allocation_failure(err: BaseException) -> bool:
+    """True if ``err`` is PyTorch's report of a failed allocation (CPU or accelerator)."""
+    if isinstance(err, torch.OutOfMemoryError | MemoryError):
+        return True
+    text = str(err)
+    return isinstance(err, RuntimeError) and (
+        "can't allocate memory" in text or "out of memory" in text.lower()
+    )

@@ -11,7 +11,7 @@ from torch import nn
 
 from torchdmp import _checks, integrator
 from torchdmp import phase as phase_mod
-from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
+from torchdmp.exceptions import InsufficientMemoryError, InvalidArgumentError, NonFiniteError
 from torchdmp.rollout import Rollout
 
 Coupling = Callable[[float, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -21,10 +21,44 @@ Amplitude = Literal["goal-start", "none"]
 ForcingEnd = Literal["vanish", "decay"]
 
 
+def _normalised_kernels(
+    s: torch.Tensor, centres: torch.Tensor, widths: torch.Tensor, factor: torch.Tensor
+) -> torch.Tensor:
+    """factor · w_j(s) / Σ_k w_k(s), (T, B), finite even where every w_j underflows to 0.
+
+    Where Σ_k w_k is a normal number well above the underflow limit this is
+    :func:`~torchdmp.phase.normalised_basis` (bit for bit); elsewhere (very narrow kernels far
+    from every centre) the ratio is evaluated in log space with a max shift (a softmax of
+    log w_j = −½ h_j (s − c_j)²), so it stays a convex combination instead of 0/0.
+    """
+    log_w = -0.5 * widths * (s[:, None] - centres) ** 2
+    w = log_w.exp()
+    total = w.sum(-1)
+    direct = phase_mod.normalised_basis(s, w, factor)
+    sound = total > math.sqrt(torch.finfo(w.dtype).tiny)
+    if bool(sound.all()):
+        return direct
+    shifted = factor[:, None] * torch.softmax(log_w, dim=-1)
+    return torch.where(sound[:, None], direct, shifted)
+
+
 def _basis_response(matrix: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
     """Σ_j matrix[t, j] θ[..., d, j]: (T, B), (*batch, D, B) → (*batch, T, D), one GEMM."""
     flat = theta.reshape(-1, theta.shape[-1]) @ matrix.T  # (batch·D, T)
     return flat.reshape(*theta.shape[:-1], matrix.shape[0]).transpose(-1, -2)
+
+
+#: ``imitate`` refuses a dimension whose amplitude |g − x₀| is below this fraction of how far
+#: the demonstration moves from its start (with ``amplitude="goal-start"``): θ would scale
+#: with the inverse of the amplitude (see :meth:`DMP.imitate`).
+IMITATION_MIN_RELATIVE_AMPLITUDE = 1e-3
+
+#: ``imitate`` treats a dimension as not moving if it stays within this fraction of the
+#: demonstration's largest |x| (at least 1) of its start.
+IMITATION_STATIONARY = 1e-9
+
+#: roll-outs whose outputs need fewer bytes are not checked against the available memory
+MEMORY_CHECK_FROM = 1 << 28
 
 
 def _basis_argument(
@@ -32,7 +66,14 @@ def _basis_argument(
 ) -> torch.Tensor:
     if value is None:
         return default
-    out = torch.as_tensor(value, dtype=torch.float64).detach().cpu()
+    if isinstance(value, str | bytes | bool):
+        raise InvalidArgumentError(f"{name} must be {n_basis} finite numbers, got {value!r}")
+    try:
+        out = torch.as_tensor(value, dtype=torch.float64).detach().cpu()
+    except (TypeError, ValueError, RuntimeError):
+        raise InvalidArgumentError(
+            f"{name} must be {n_basis} finite numbers, got {value!r}"
+        ) from None
     if out.shape != (n_basis,) or not bool(torch.isfinite(out).all()):
         raise InvalidArgumentError(f"{name} must be {n_basis} finite numbers, got {value!r}")
     if name == "widths" and bool((out <= 0).any()):
@@ -173,7 +214,7 @@ class DMP(nn.Module):
         n_samples = round((self.duration + self.settling_time) / self.dt)
         self.n_samples = n_samples
 
-        factory = {"dtype": dtype or torch.get_default_dtype(), "device": device}
+        factory = self._factory(dtype, device)
         ref = torch.empty(0, **factory)
         start_t = (
             torch.zeros(n_dims, **factory)
@@ -197,44 +238,118 @@ class DMP(nn.Module):
         self.register_buffer("start", start_t)
         self.register_buffer("start_velocity", torch.zeros(n_dims, **factory))
 
-        # Everything below depends only on the constants: computed once in float64 and kept
-        # as non-persistent buffers so that .to(device, dtype) moves them with the module.
-        steps = integrator.step_matrices(self.alpha, self.beta, self.tau, self.dt)
-        kernels = integrator.response_kernels(steps, n_samples)
-        time = torch.arange(n_samples, dtype=torch.float64) * self.dt
-        s = phase_mod.phase(time, self.alpha_phase, self.tau)
+        # Everything below depends only on the constants: computed once in float64 (O(T)
+        # memory and time) and kept as non-persistent buffers so that .to(device, dtype)
+        # moves them with the module; the float64 values are kept as masters, from which
+        # the buffers are re-derived when the dtype changes (see _apply).
+        self._steps = integrator.step_matrices(self.alpha, self.beta, self.tau, self.dt)
         default_c, default_h = phase_mod.centres_and_widths(
             n_basis, self.alpha_phase, self.duration, self.tau
         )
         centres = _basis_argument("centres", centres, default_c, n_basis)
         widths = _basis_argument("widths", widths, default_h, n_basis)
+        self._check_construction_memory(factory["dtype"])
+        try:
+            masters = self._constants(centres, widths)
+            for name, value in masters.items():
+                self.register_buffer(name, value.to(**factory), persistent=False)
+        except RuntimeError as err:
+            if not _checks.is_allocation_failure(err):
+                raise
+            raise InsufficientMemoryError(
+                f"out of memory while building the DMP's time grid of {n_samples} samples "
+                f"(duration + settling_time = {self.duration + self.settling_time:.4g} s at "
+                f"dt = {self.dt:.4g} s; about {_checks.format_bytes(self._construction_bytes())} "
+                "needed): use a larger dt"
+            ) from err
+        self._masters = masters
+        # |Φ^i| and Σ_j |forced response| bound the roll-out from the inputs' magnitudes
+        free = masters["_free"].abs().sum(-1).amax()
+        forced = masters["_forced_basis"].abs().sum(-1).amax()
+        self._free_gain, self._forced_gain = float(free), float(forced)
+
+    @staticmethod
+    def _factory(dtype: torch.dtype | None, device: torch.device | str | None) -> dict:
+        """Checked ``dtype`` and ``device`` keyword arguments for tensor factories."""
+        if dtype is not None and (
+            not isinstance(dtype, torch.dtype) or not dtype.is_floating_point
+        ):
+            raise InvalidArgumentError(
+                f"dtype must be a floating torch.dtype (e.g. torch.float32 or torch.float64), "
+                f"got {dtype!r}"
+            )
+        dtype = dtype or torch.get_default_dtype()
+        if device is not None and not isinstance(device, str | torch.device | int):
+            raise InvalidArgumentError(
+                f"device must be a torch.device or a string such as 'cpu' or 'cuda:0', got "
+                f"{device!r}"
+            )
+        try:
+            torch.empty(0, dtype=dtype, device=device)
+        except (RuntimeError, AssertionError, TypeError, ValueError) as err:
+            raise InvalidArgumentError(f"device {device!r} is not available here ({err})") from None
+        return {"dtype": dtype, "device": torch.device(device) if device is not None else None}
+
+    def _construction_bytes(self) -> int:
+        """Peak memory of :meth:`_constants`, roughly: O(T · n_basis) float64 numbers."""
+        return 8 * self.n_samples * (12 * self.n_basis + 16)
+
+    def _check_construction_memory(self, dtype: torch.dtype) -> None:
+        need = self._construction_bytes()
+        if need < MEMORY_CHECK_FROM:
+            return
+        free = _checks.available_memory(torch.device("cpu"))
+        if free is not None and need > free:
+            raise InsufficientMemoryError(
+                f"dt = {self.dt:.4g} s gives a time grid of {self.n_samples} samples (duration + "
+                f"settling_time = {self.duration + self.settling_time:.4g} s), whose constants "
+                f"need about {_checks.format_bytes(need)}, but only "
+                f"{_checks.format_bytes(free)} of memory are available: use a larger dt"
+            )
+
+    def _constants(self, centres: torch.Tensor, widths: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The time grid, phase, basis and responses, float64 on the CPU."""
+        n_samples = self.n_samples
+        time = torch.arange(n_samples, dtype=torch.float64) * self.dt
+        s = phase_mod.phase(time, self.alpha_phase, self.tau)
         act = phase_mod.kernels(s, centres, widths)
-        basis = self._normalised_basis(time, s, act)
+        basis = self._normalised_basis(time, s, centres, widths)
         # the activations PI² uses (Eq. 8, 11): zero where the forcing term is switched off
         act = torch.where((basis != 0).any(-1, keepdim=True), act, 0.0)
-        self._steps = steps
-        for name, value in {
+        return {
             "time": time,
             "phase": s,
             "centres": centres,
             "widths": widths,
             "activations": act,
             "basis": basis,
-            "_free": kernels.free,
-            "_forced_basis": kernels.forced @ basis,
-        }.items():
-            self.register_buffer(name, value.to(**factory), persistent=False)
+            "_free": integrator.state_powers(self._steps, n_samples),  # (T, 2, 2)
+            "_forced_basis": integrator.forced_response(self._steps, basis),  # (2, T, B)
+        }
+
+    def _apply(self, fn, recurse: bool = True):  # type: ignore[no-untyped-def]
+        """Module conversions (``.to``, ``.double()``, ``.cuda()``, …), after which every
+        constant buffer whose dtype changed is re-derived from its float64 master: a module
+        built in float32 and converted to float64 then equals one built in float64."""
+        masters: dict[str, torch.Tensor] = self.__dict__.get("_masters") or {}
+        before = {name: self._buffers[name].dtype for name in masters if name in self._buffers}
+        out = super()._apply(fn, recurse)
+        for name, dtype in before.items():
+            buffer = self._buffers[name]
+            if buffer is not None and buffer.dtype != dtype:
+                self._buffers[name] = masters[name].to(device=buffer.device, dtype=buffer.dtype)
+        return out
 
     def _normalised_basis(
-        self, time: torch.Tensor, s: torch.Tensor, act: torch.Tensor
+        self, time: torch.Tensor, s: torch.Tensor, centres: torch.Tensor, widths: torch.Tensor
     ) -> torch.Tensor:
         """Eq. 2 without the amplitude at ``time``: w s / Σw, or with the end gate (T, B)."""
         if self.forcing_end == "decay":
-            return phase_mod.normalised_basis(s, act)
+            return _normalised_kernels(s, centres, widths, s)
         final = math.exp(-self.alpha_phase * self.duration / self.tau)  # s_T
         gate = phase_mod.forcing_gate(s, final)
         gate = torch.where(time < self.duration - 1e-9 * self.dt, gate, 0.0)
-        return phase_mod.normalised_basis(s, act, gate)
+        return _normalised_kernels(s, centres, widths, gate)
 
     def extra_repr(self) -> str:
         return (
@@ -274,6 +389,11 @@ class DMP(nn.Module):
             A :class:`~torchdmp.Rollout` with (*batch, T, n_dims) positions, velocities,
             accelerations, forcing and coupling, and the phase and basis activations.
         """
+        if coupling is not None and not callable(coupling):
+            raise InvalidArgumentError(
+                "coupling must be None or a callable c(t, x, xd) returning (*batch, "
+                f"{self.n_dims}), got {type(coupling).__name__}"
+            )
         theta = self._arg(
             "theta", self.theta if theta is None else theta, (self.n_dims, self.n_basis)
         )
@@ -284,18 +404,33 @@ class DMP(nn.Module):
             self.start_velocity if start_velocity is None else start_velocity,
             (self.n_dims,),
         )
-        forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
-        if coupling is None:
-            y, v = self._closed_form(theta, goal, start, v_start)
-            c = None
-            u = forcing
-        else:
-            y, v, c = self._stepwise(goal, start, v_start, forcing, coupling)
-            u = forcing + c
-        tau = self.tau
-        positions = goal[..., None, :] + y
-        velocities = v / tau
-        accelerations = (self.alpha * (-self.beta * y - v) + u) / tau**2
+        batch = self._batch_shape(theta=theta, goal=goal, start=start, start_velocity=v_start)
+        n_outputs = 4 if coupling is None else 5  # positions, velocities, accelerations, f, c
+        self._check_rollout_memory(batch, n_outputs)
+        bound = self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
+        try:
+            forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
+            if coupling is None:
+                y, v = self._closed_form(theta, goal, start, v_start)
+                c = None
+                u = forcing
+            else:
+                y, v, c = self._stepwise(goal, start, v_start, forcing, coupling)
+                u = forcing + c
+            tau = self.tau
+            positions = goal[..., None, :] + y
+            velocities = v / tau
+            accelerations = (self.alpha * (-self.beta * y - v) + u) / tau**2
+        except RuntimeError as err:
+            if not _checks.is_allocation_failure(err):
+                raise
+            raise InsufficientMemoryError(
+                f"out of memory in a roll-out of batch shape {tuple(batch)}: "
+                f"{self._rollout_memory_text(batch, n_outputs)}; roll out in smaller batches"
+            ) from err
+        if coupling is not None or bound > torch.finfo(positions.dtype).max / 16:
+            # the inputs alone do not rule out an overflow (or a coupling term acted)
+            self._check_overflow(positions, velocities, accelerations, forcing, theta, goal, start)
         return Rollout(
             time=self.time,
             positions=positions,
@@ -306,6 +441,108 @@ class DMP(nn.Module):
             basis=self.basis,
             forcing=forcing,
             coupling=c,
+        )
+
+    def _batch_shape(self, **args: torch.Tensor) -> torch.Size:
+        """The broadcast batch shape of the roll-out's arguments, or an error naming them."""
+        shapes = {
+            name: tuple(t.shape[: t.dim() - (2 if name == "theta" else 1)])
+            for name, t in args.items()
+        }
+        try:
+            return torch.broadcast_shapes(*shapes.values())
+        except RuntimeError:
+            listed = ", ".join(f"{name} {shape}" for name, shape in shapes.items())
+            raise InvalidArgumentError(
+                f"the batch dimensions of theta, goal, start and start_velocity must "
+                f"broadcast against each other, got {listed} (theta (*batch, {self.n_dims}, "
+                f"{self.n_basis}), the others (*batch, {self.n_dims}))"
+            ) from None
+
+    def _rollout_memory_text(self, batch: torch.Size, n_outputs: int) -> str:
+        shape = (*batch, self.n_samples, self.n_dims)
+        item = self.time.element_size()
+        need = n_outputs * math.prod(shape) * item
+        return (
+            f"its outputs alone need {_checks.format_bytes(need)} ({n_outputs} tensors of shape "
+            f"{shape}, {self.time.dtype}), their intermediate results about as much again"
+        )
+
+    def _check_rollout_memory(self, batch: torch.Size, n_outputs: int) -> None:
+        """Refuse a roll-out whose outputs alone exceed the available memory, before any
+        allocation (only for outputs of more than ``MEMORY_CHECK_FROM`` bytes)."""
+        per_rollout = n_outputs * self.n_samples * self.n_dims * self.time.element_size()
+        need = per_rollout * math.prod(batch)
+        if need < MEMORY_CHECK_FROM:
+            return
+        free = _checks.available_memory(self.time.device)
+        if free is not None and need > free:
+            raise InsufficientMemoryError(
+                f"a roll-out of batch shape {tuple(batch)} needs more memory than is available "
+                f"on {self.time.device} ({_checks.format_bytes(free)}): "
+                f"{self._rollout_memory_text(batch, n_outputs)}; roll out in batches of at most "
+                f"{max(1, free // (2 * per_rollout))} roll-outs"
+            )
+
+    def _output_bound(self, **args: torch.Tensor) -> float:
+        """Check the arguments for NaN and inf (one host sync for all) and return an upper
+        bound of |outputs| and |intermediate results| from their magnitudes.
+
+        Per roll-out, |y_i|, |v_i| ≤ max_i ‖Φ^i‖ max(|y₀|, |v₀|) + max_i Σ_j |F_ij| κ max|θ| a,
+        a = max|g − x₀| (1 with ``amplitude="none"``), F the forced basis response; the
+        accelerations follow from Eq. 1. Cost: one pass over each argument, none over the
+        (*batch, T, n_dims) outputs.
+        """
+        names = [name for name, t in args.items() if t.numel() > 0]
+        if not names:
+            return 0.0
+        extremes = torch.stack(
+            [torch.stack(torch.aminmax(args[name].detach())) for name in names]
+        ).tolist()
+        largest = {}
+        for name, (lo, hi) in zip(names, extremes, strict=True):
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise NonFiniteError(f"{name} must be finite, but it contains NaN or inf")
+            largest[name] = max(-lo, hi)
+        theta = largest.get("theta", 0.0)
+        goal, start = largest.get("goal", 0.0), largest.get("start", 0.0)
+        gap = goal + start  # ≥ |g − x₀| and |x₀ − g|
+        amp = gap if self.amplitude == "goal-start" else 1.0
+        drive = self.forcing_gain * theta * amp  # ≥ |f|
+        state = self._free_gain * max(gap, self.tau * largest.get("start_velocity", 0.0))
+        z = state + self._forced_gain * drive
+        acc = (self.alpha * (self.beta + 1.0) * z + drive) / self.tau**2
+        shape = max(1.0, self.forcing_gain) * theta * max(1.0, self._forced_gain)
+        return max(goal + z, z / self.tau, acc, drive, shape)
+
+    def _check_overflow(
+        self,
+        positions: torch.Tensor,
+        velocities: torch.Tensor,
+        accelerations: torch.Tensor,
+        forcing: torch.Tensor,
+        theta: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+    ) -> None:
+        fields = {
+            "positions": positions,
+            "velocities": velocities,
+            "accelerations": accelerations,
+            "forcing": forcing,
+        }
+        finite = torch.stack([torch.isfinite(t.detach()).all() for t in fields.values()])
+        if bool(finite.all()):
+            return
+        bad = [name for name, ok in zip(fields, finite.tolist(), strict=True) if not ok]
+        amp = (goal - start).detach().abs().max()
+        raise NonFiniteError(
+            f"the roll-out overflows {positions.dtype}: theta (|θ| up to "
+            f"{float(theta.detach().abs().max()):.3g}), goal and start (|g − x₀| up to "
+            f"{float(amp):.3g}) are finite, but the {', '.join(bad)} reach inf or NaN "
+            f"(forcing_gain = {self.forcing_gain:.4g}; the largest {positions.dtype} is "
+            f"{torch.finfo(positions.dtype).max:.3g}); use smaller theta, a coupling term "
+            "that stays finite, or dtype=torch.float64"
         )
 
     def forcing(self, theta: torch.Tensor, goal: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
@@ -350,7 +587,7 @@ class DMP(nn.Module):
         st = self._steps
         phi = st.phi.tolist()
         g0, g1, gc = st.g0.tolist(), st.g1.tolist(), st.gc.tolist()
-        batch = forcing.shape[:-2]
+        batch = torch.broadcast_shapes(forcing.shape[:-2], v_start.shape[:-1])
         y = (start - goal).expand(*batch, self.n_dims)
         v = (self.tau * v_start).expand(*batch, self.n_dims)
         ys, vs, cs = [], [], []
@@ -358,14 +595,9 @@ class DMP(nn.Module):
         for i in range(self.n_samples):
             x = goal + y
             c = coupling(times[i], x, v / self.tau)
-            if not isinstance(c, torch.Tensor) or c.shape[-1] != self.n_dims:
-                raise InvalidArgumentError(
-                    f"coupling must return a tensor of shape (*batch, {self.n_dims}), "
-                    f"got {getattr(c, 'shape', type(c))}"
-                )
+            c = self._coupling_value(c, batch, forcing, times[i])
             if not bool(torch.isfinite(c).all()):
                 raise NonFiniteError(f"coupling returned NaN or inf at t = {times[i]:.4g}")
-            c = c.expand(*batch, self.n_dims)
             ys.append(y)
             vs.append(v)
             cs.append(c)
@@ -377,11 +609,34 @@ class DMP(nn.Module):
                 )
         return torch.stack(ys, -2), torch.stack(vs, -2), torch.stack(cs, -2)
 
+    def _coupling_value(
+        self, c: object, batch: torch.Size, like: torch.Tensor, t: float
+    ) -> torch.Tensor:
+        """The coupling term's value at time ``t``, checked (metadata only, no host sync) and
+        expanded to (*batch, n_dims)."""
+        expected = f"(*batch, {self.n_dims}) broadcastable to {(*batch, self.n_dims)}"
+        if not isinstance(c, torch.Tensor) or c.dim() == 0 or c.shape[-1] != self.n_dims:
+            got = tuple(c.shape) if isinstance(c, torch.Tensor) else type(c).__name__
+            raise InvalidArgumentError(
+                f"coupling must return a tensor of shape {expected}, got {got} at t = {t:.4g}"
+            )
+        if c.dtype != like.dtype or c.device != like.device:
+            raise InvalidArgumentError(
+                f"coupling must return a tensor of the module's dtype and device "
+                f"({like.dtype} on {like.device}), got {c.dtype} on {c.device} at t = {t:.4g}"
+            )
+        try:
+            return c.expand(*batch, self.n_dims)
+        except RuntimeError:
+            raise InvalidArgumentError(
+                f"coupling must return a tensor of shape {expected}, got {tuple(c.shape)} at "
+                f"t = {t:.4g}"
+            ) from None
+
     def _arg(self, name: str, value: torch.Tensor, suffix: tuple[int, ...]) -> torch.Tensor:
-        out = _checks.as_tensor(name, value, like=self.time, shape_suffix=suffix)
-        if not bool(torch.isfinite(out.detach()).all()):
-            raise NonFiniteError(f"{name} must be finite, but it contains NaN or inf")
-        return out
+        """``value`` on the module's device and dtype with trailing shape ``suffix`` (its
+        finiteness is checked by :meth:`_output_bound`, once for all arguments)."""
+        return _checks.as_tensor(name, value, like=self.time, shape_suffix=suffix)
 
     # ------------------------------------------------------------------ imitation
     @torch.no_grad()
@@ -402,6 +657,17 @@ class DMP(nn.Module):
         θ = argmin ‖B θ − f / a‖² + λ‖θ‖², where B (T_demo, n_basis) is the normalised basis
         at the demonstration's phase and a = κ (g − x₀) (κ for ``amplitude="none"``).
         A dimension whose amplitude is zero gets θ = 0 (its forcing term is identically zero).
+
+        **Small amplitudes.** With ``amplitude="goal-start"``, θ ∝ 1/(g − x₀): a dimension that
+        moves far but ends near its start would get a huge θ (a demonstration that goes out
+        1 m and returns to 10⁻⁶ m of its start gives |θ| ≈ 10⁷), and any later change of g
+        would rescale its whole movement. Such a dimension, one whose amplitude |g − x₀| is
+        below ``IMITATION_MIN_RELATIVE_AMPLITUDE`` (10⁻³) of the largest distance of the
+        demonstration from its start, is refused with an
+        :class:`~torchdmp.exceptions.InvalidArgumentError` naming it; use
+        ``amplitude="none"`` for such movements. A dimension that does not move (it stays
+        within ``IMITATION_STATIONARY`` (10⁻⁹) of the demonstration's scale of its start)
+        is exempt: it is fitted as before (θ = 0 if its amplitude is zero too).
 
         Args:
             positions: (T_demo, n_dims) demonstrated positions, sampled every ``dt`` from t = 0.
@@ -424,16 +690,24 @@ class DMP(nn.Module):
         _checks.finite("positions", demo)
         step = self.dt if dt is None else _checks.positive_float("dt", dt)
         ridge = _checks.nonnegative_float("ridge", ridge)
-        g = demo[-1] if goal is None else self._arg("goal", goal, (self.n_dims,))
+        if goal is None:
+            g = demo[-1]
+        else:
+            g = self._arg("goal", goal, (self.n_dims,))
+            if g.dim() != 1:
+                raise InvalidArgumentError(
+                    f"goal must have shape ({self.n_dims},) for imitation, got {tuple(g.shape)}"
+                )
+            _checks.finite("goal", g)
         x0 = demo[0]
+        self._check_imitation_amplitude(demo, g)
         vel = torch.gradient(demo, spacing=step, dim=0, edge_order=2)[0]
         acc = torch.gradient(vel, spacing=step, dim=0, edge_order=2)[0]
         tau = self.tau
         target = tau**2 * acc - self.alpha * (self.beta * (g - demo) - tau * vel)  # (T_demo, D)
         time = torch.arange(demo.shape[0], dtype=demo.dtype, device=demo.device) * step
         s = phase_mod.phase(time, self.alpha_phase, tau)
-        act = phase_mod.kernels(s, self.centres, self.widths)
-        basis = self._normalised_basis(time, s, act)  # (T_demo, B)
+        basis = self._normalised_basis(time, s, self.centres, self.widths)  # (T_demo, B)
         amp = self.forcing_gain * (torch.ones_like(g) if self.amplitude == "none" else g - x0)
         usable = amp.abs() > 1e-12
         scaled = torch.where(usable, target / torch.where(usable, amp, 1.0), 0.0)
@@ -449,6 +723,28 @@ class DMP(nn.Module):
         if fit_start:
             self.start.copy_(x0)
         return self
+
+    def _check_imitation_amplitude(self, demo: torch.Tensor, goal: torch.Tensor) -> None:
+        if self.amplitude != "goal-start":
+            return
+        x0 = demo[0]
+        span = (demo - x0).abs().amax(0)  # (D,): how far each dimension moves from its start
+        amp = (goal - x0).abs()
+        scale = max(1.0, float(demo.abs().max()))
+        weak = (span > IMITATION_STATIONARY * scale) & (
+            amp < IMITATION_MIN_RELATIVE_AMPLITUDE * span
+        )
+        if not bool(weak.any()):
+            return
+        d = int(weak.nonzero()[0, 0])
+        raise InvalidArgumentError(
+            f"positions: dimension {d} of the demonstration moves up to {float(span[d]):.3g} "
+            f"from its start, but its amplitude |g − x₀| = {float(amp[d]):.3g} is below "
+            f"{IMITATION_MIN_RELATIVE_AMPLITUDE:g} of that (IMITATION_MIN_RELATIVE_AMPLITUDE); "
+            "with amplitude='goal-start' θ scales with 1/(g − x₀) and would be huge. Use "
+            "amplitude='none' for a movement that ends (nearly) where it starts, or another "
+            "goal"
+        )
 
     # ------------------------------------------------------------------ PI² groups
     def pi2_groups(

@@ -42,3 +42,10 @@ class CheckpointError(TorchDMPError, RuntimeError):
 
 class TorchDMPWarning(UserWarning):
     """A setting that works but is probably not what was meant, or a step that was skipped."""
+
+
+class InsufficientMemoryError(TorchDMPError, MemoryError):
+    """A computation needs more memory than is available (e.g. a roll-out of a huge batch).
+
+    The message says how much it needs and how to split the work.
+    """

@@ -14,8 +14,16 @@ constant over the step (zero-order hold):
     z_{i+1} = Φ z_i + Γ₀ f_i + Γ₁ f_{i+1} + Γ_c c_i.
 
 With c = 0 the recurrence is linear in (y₀, v₀, f), so the whole trajectory is one matrix
-product with precomputed response kernels (:func:`response_kernels`); with a coupling term it
-is evaluated step by step. Both give the same numbers for the same inputs.
+product with precomputed responses; with a coupling term it is evaluated step by step. Both
+give the same numbers for the same inputs.
+
+The forcing term of a DMP is f = B θ (times a constant amplitude), with the basis B (T, n_basis)
+fixed, so the forced response is (response of the recurrence to each column of B) θ. Those
+responses, (2, T, n_basis), and the free responses Φ^i, (T, 2, 2), are computed in O(T) memory
+and O(T log T) time by :func:`forced_response` and :func:`state_powers` (recursive doubling:
+only non-negative powers of the stable Φ appear, so nothing grows). :func:`response_kernels`
+builds the full (2, T, T) kernels instead; it needs O(T²) memory and is kept as an
+independent reference for small T.
 """
 
 from __future__ import annotations
@@ -87,3 +95,47 @@ def response_kernels(steps: StepMatrices, n_samples: int) -> ResponseKernels:
     use1 = (lag >= 0) & (idx[None, :] >= 1)
     forced[:, use1] += from_g1[lag[use1]].T
     return ResponseKernels(free=free, forced=forced)
+
+
+# Once Φ^L is this small, Φ^{L+m} u adds nothing a float64 sum could register (and products
+# with such factors would be subnormal, which is slow on CPUs): the doubling stops there.
+_NEGLIGIBLE_POWER = 1e-250
+
+
+def state_powers(steps: StepMatrices, n_samples: int) -> torch.Tensor:
+    """Φ^i for i = 0 … n_samples − 1, (T, 2, 2) float64, by doubling: log₂ T batched products."""
+    powers = torch.eye(2, dtype=torch.float64).expand(n_samples, 2, 2).clone()
+    square = steps.phi.clone()  # Φ^L
+    length = 1
+    while length < n_samples:
+        end = min(2 * length, n_samples)
+        powers[length:end] = square @ powers[: end - length]
+        square = square @ square
+        length *= 2
+    return powers
+
+
+def forced_response(steps: StepMatrices, forcing: torch.Tensor) -> torch.Tensor:
+    """Response z_i = [y_i, v_i] of the recurrence, from z₀ = 0, to each column of ``forcing``.
+
+    ``forcing`` (T, n) holds n forcing signals on the time grid; returns (2, T, n) float64, the
+    same as ``response_kernels(steps, T).forced @ forcing`` in O(T n) memory. With
+    u_m = Γ₀ f_m + Γ₁ f_{m+1}, z_i = Σ_{m<i} Φ^{i−1−m} u_m; recursive doubling keeps in S_i the
+    sum over the last L terms and doubles L with S_i ← S_i + Φ^L S_{i−L}, so only Φ^L with
+    L ≥ 0 appear (|Φ^L| decays: no cancellation of large terms, unlike a cumulative sum of
+    Φ^{−m}).
+    """
+    f = forcing.to(torch.float64)
+    n_samples, width = f.shape
+    g0, g1 = steps.g0.tolist(), steps.g1.tolist()
+    z = torch.zeros(2, n_samples, width, dtype=torch.float64)
+    for r in range(2):  # S_i = u_{i−1}: the window of length 1
+        z[r, 1:] = g0[r] * f[:-1] + g1[r] * f[1:]
+    square = steps.phi.clone()
+    length = 1
+    while length < n_samples and float(square.abs().max()) > _NEGLIGIBLE_POWER:
+        # one (2, 2) @ (2, (T − L)·n) product; the right side is complete before the add
+        z[:, length:] += (square @ z[:, :-length].reshape(2, -1)).view(2, -1, width)
+        square = square @ square
+        length *= 2
+    return z

@@ -56,7 +56,8 @@ class PI2Result:
         weights: (K, D) probabilities P(τ_0,d,k) of Eq. 9 at t = 0 per primitive.
         goal_weights: (K, D) probabilities used for the goal of each primitive (Eq. 14 or 21).
         effective_sample_size: (D,) 1/Σ_k P², of the t = 0 weights.
-        n_invalid: roll-outs with a non-finite cost (given weight 0).
+        n_invalid: roll-outs with a non-finite cost, or whose cost-to-go overflows (given
+            weight 0).
         sigma: exploration standard deviation of each parameter group during this sample.
         skipped: True when fewer than ``min_valid`` roll-outs had a finite cost, so no update
             was made (parameters, σ and the update counter unchanged); the weights are those
@@ -130,7 +131,8 @@ class PI2(Optimizer):
     ``control_cost`` r. Costs may be of any floating dtype; they are used in float64.
 
     **Non-finite costs.** A roll-out with any NaN or inf cost gets weight zero in every
-    update (it counts as worse than all finite ones); if no roll-out is finite,
+    update (it counts as worse than all finite ones), and so does one whose finite costs
+    overflow float64 when summed into the cost-to-go S; if no roll-out is finite,
     :class:`~torchdmp.exceptions.NonFiniteError` is raised and nothing changes. A step
     whose update would make a parameter non-finite raises the same error, parameters intact.
 
@@ -563,7 +565,7 @@ class PI2(Optimizer):
         shape_groups = {
             g["primitive"]: (i, g) for i, g in enumerate(self.param_groups) if g["role"] == "shape"
         }
-        cost_to_go, weights = [], []
+        cost_to_go: list[torch.Tensor] = []
         coefficients: dict[int, torch.Tensor] = {}
         for d in range(n_prims):
             control = None
@@ -582,10 +584,21 @@ class PI2(Optimizer):
                     control = upd.control_cost(
                         theta, eps, act, g["control_cost"], coefficients=coefficients[d]
                     )
-            s = upd.cost_to_go(imm[d], term[:, d], control)  # (K, T_d)
-            cost_to_go.append(s)
-            weights.append(upd.eliteness_weights(s, self.eliteness, valid))
+            cost_to_go.append(upd.cost_to_go(imm[d], term[:, d], control))  # (K, T_d)
+        # Finite costs whose sums overflow (e.g. one cost of 1e308 among several): that
+        # roll-out's cost-to-go is inf, and it counts as non-finite (weight 0) instead of
+        # poisoning the min–max normalisation of Eq. 9 for all the others.
         totals = torch.stack([s[:, 0] for s in cost_to_go], dim=1)  # (K, D)
+        summed = upd.subsequent_costs(torch.where(valid[:, None], totals, 0.0))
+        valid = valid & torch.isfinite(summed).all(1)
+        for s in cost_to_go:
+            valid = valid & torch.isfinite(s).all(1)
+        if not bool(valid.any()):
+            raise NonFiniteError(
+                "every roll-out has a non-finite cost or a cost-to-go that overflows float64; "
+                "no update was made (parameters unchanged)"
+            )
+        weights = [upd.eliteness_weights(s, self.eliteness, valid) for s in cost_to_go]
         totals = torch.where(valid[:, None], totals, torch.inf)
         _, _, goal_cost = STRATEGIES[self.strategy]
         if goal_cost == "subsequent":

@@ -73,6 +73,10 @@ def eliteness_weights(
     P_k = exp(−h (S_k − min S) / (max S − min S)) / Σ_l (…); the range is floored at 1e-10,
     so equal costs give equal weights. Roll-outs with ``valid[k] = False`` get weight 0 and do
     not enter min and max. ``costs`` (K, …) → (K, …).
+
+    The differences are taken of halved costs, (S/2 − min/2) / (max/2 − min/2), which is the
+    same number bit for bit (halving is exact) but cannot overflow for finite costs of
+    opposite signs near the largest float.
     """
     if valid is None:
         valid = torch.ones(costs.shape[0], dtype=torch.bool, device=costs.device)
@@ -80,8 +84,8 @@ def eliteness_weights(
     big = torch.finfo(costs.dtype).max
     lo = torch.where(mask, costs, big).amin(0)
     hi = torch.where(mask, costs, -big).amax(0)
-    span = (hi - lo).clamp_min(1e-10)
-    z = torch.where(mask, -eliteness * (costs - lo) / span, -torch.inf)
+    half_span = (0.5 * hi - 0.5 * lo).clamp_min(0.5 * 1e-10)
+    z = torch.where(mask, -eliteness * (0.5 * costs - 0.5 * lo) / half_span, -torch.inf)
     return torch.softmax(z, dim=0)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import torch
 from torch import nn
@@ -35,6 +35,16 @@ class DMPSequence(nn.Module):
 
     def __init__(self, primitives: Sequence[DMP]) -> None:
         super().__init__()
+        if isinstance(primitives, DMP):
+            raise InvalidArgumentError(
+                "primitives must be a list of DMPs, got a single DMP; wrap it: DMPSequence([dmp])"
+            )
+        if isinstance(primitives, torch.Tensor | str | bytes) or not isinstance(
+            primitives, Iterable
+        ):
+            raise InvalidArgumentError(
+                f"primitives must be a list of DMPs, got {type(primitives).__name__}"
+            )
         primitives = list(primitives)
         if not primitives:
             raise InvalidArgumentError("primitives must contain at least one DMP, got none")
@@ -45,6 +55,13 @@ class DMPSequence(nn.Module):
                 raise InvalidArgumentError(
                     f"primitives[{i}] has n_dims={p.n_dims}, expected {primitives[0].n_dims} "
                     "(all primitives of a sequence move the same dimensions)"
+                )
+            first = primitives[0].time
+            if p.time.dtype != first.dtype or p.time.device != first.device:
+                raise InvalidArgumentError(
+                    f"primitives[{i}] is {p.time.dtype} on {p.time.device}, expected "
+                    f"{first.dtype} on {first.device} like primitives[0] (each primitive "
+                    "starts at the previous one's goal)"
                 )
         self.primitives = nn.ModuleList(primitives)
 
@@ -108,6 +125,11 @@ class DMPSequence(nn.Module):
     ) -> list[Coupling | None]:
         if coupling is None or callable(coupling):
             return [coupling] * len(self.primitives)
+        if isinstance(coupling, torch.Tensor | str | bytes) or not isinstance(coupling, Iterable):
+            raise InvalidArgumentError(
+                "coupling must be None, one callable c(t, x, xd) or a list with one callable "
+                f"(or None) per primitive, got {type(coupling).__name__}"
+            )
         couplings = list(coupling)
         if len(couplings) != len(self.primitives):
             raise InvalidArgumentError(
