@@ -16,7 +16,9 @@ from hypothesis import strategies as st
 import torchdmp.checkpoint
 import torchdmp.pi2
 from torchdmp import DMP, PI2, DMPSequence
+from torchdmp import pi2_updates as upd
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, TorchDMPWarning
+from torchdmp.pi2 import PI2Result
 
 F64 = torch.float64
 
@@ -318,3 +320,64 @@ def test_doctests(module) -> None:
     assert result.failed == 0
     if module is torchdmp.pi2:
         assert result.attempted >= 5  # the class example really ran
+
+
+# ------------------------------------------------------------------ costs that overflow
+def _step_with(first_cost: torch.Tensor) -> tuple[PI2Result, list[torch.Tensor]]:
+    """One update of a fresh sequence in which roll-out 0's immediate costs are replaced."""
+    seq = seq2()
+    opt = PI2(groups(seq), n_rollouts=5, seed=11)
+    with opt.explore():
+        out = seq()
+    imm = torch.stack([(p.positions**2).sum(-1) for p in out.primitives], 1)  # (K, D, T)
+    imm[0] = first_cost
+    result = opt.step(imm)
+    return result, [p.detach().clone() for p in seq.parameters()]
+
+
+def test_a_cost_to_go_that_overflows_only_drops_that_rollout() -> None:
+    """Roll-out 0 costs 1e308 at two steps (finite, but its cost-to-go is inf): it gets
+    weight 0, exactly as if its cost were inf, instead of making the whole step fail."""
+    n = seq2()[0].n_samples
+    huge = torch.zeros(2, n, dtype=F64)
+    huge[0, :2] = 1e308
+    result, params = _step_with(huge)
+    inf = torch.zeros(2, n, dtype=F64)
+    inf[0, 0] = math.inf
+    reference, expected = _step_with(inf)
+    assert result.n_invalid == reference.n_invalid == 1 and not result.skipped
+    assert (result.weights[0] == 0).all() and (result.goal_weights[0] == 0).all()
+    torch.testing.assert_close(result.weights, reference.weights, atol=0, rtol=0)
+    assert all(torch.equal(a, b) for a, b in zip(params, expected, strict=True))
+    # one 1e308 that does not overflow keeps the roll-out: it is just the worst one
+    single = torch.zeros(2, n, dtype=F64)
+    single[0, 0] = 1e308
+    kept, _ = _step_with(single)
+    assert kept.n_invalid == 0 and float(kept.weights[0, 0]) < 1e-4  # primitive 0
+
+
+def test_costs_that_overflow_across_primitives_drop_the_rollout() -> None:
+    """1e308 in each of the two primitives: finite per primitive, inf over the sequence
+    (the goal cost of Eq. 20 sums them)."""
+    n = seq2()[0].n_samples
+    both = torch.zeros(2, n, dtype=F64)
+    both[:, 0] = 1e308
+    result, _ = _step_with(both)
+    assert result.n_invalid == 1 and (result.goal_weights[0] == 0).all()
+
+
+def _weights_before(costs: torch.Tensor, h: float) -> torch.Tensor:
+    """Eq. 9 as written before the overflow-safe form (all roll-outs valid)."""
+    lo, hi = costs.amin(0), costs.amax(0)
+    return torch.softmax(-h * (costs - lo) / (hi - lo).clamp_min(1e-10), dim=0)
+
+
+def test_eliteness_weights_are_unchanged_bit_for_bit_and_cannot_overflow() -> None:
+    gen = torch.Generator().manual_seed(0)
+    for scale in (1e-12, 1.0, 1e6):
+        costs = scale * torch.randn(16, 3, 40, generator=gen, dtype=F64).exp()
+        assert torch.equal(upd.eliteness_weights(costs, 10.0), _weights_before(costs, 10.0))
+    costs = torch.tensor([-1e308, 1e308, 0.0], dtype=F64)
+    weights = upd.eliteness_weights(costs, 10.0)
+    assert bool(torch.isfinite(_weights_before(costs, 10.0)).all()) is False  # the defect
+    torch.testing.assert_close(weights, _weights_before(costs / 1e300, 10.0), atol=1e-15, rtol=0)

@@ -76,7 +76,8 @@ def eliteness_weights(
 
     The differences are taken of halved costs, (S/2 − min/2) / (max/2 − min/2), which is the
     same number bit for bit (halving is exact) but cannot overflow for finite costs of
-    opposite signs near the largest float.
+    opposite signs near the largest float; where h (S − min) would overflow, the ratio is
+    taken first.
     """
     if valid is None:
         valid = torch.ones(costs.shape[0], dtype=torch.bool, device=costs.device)
@@ -85,7 +86,11 @@ def eliteness_weights(
     lo = torch.where(mask, costs, big).amin(0)
     hi = torch.where(mask, costs, -big).amax(0)
     half_span = (0.5 * hi - 0.5 * lo).clamp_min(0.5 * 1e-10)
-    z = torch.where(mask, -eliteness * (0.5 * costs - 0.5 * lo) / half_span, -torch.inf)
+    half_diff = 0.5 * costs - 0.5 * lo
+    z = -eliteness * half_diff / half_span
+    # h · (S − min) itself may overflow near the largest float: divide first there
+    z = torch.where(torch.isfinite(z), z, -eliteness * (half_diff / half_span))
+    z = torch.where(mask, z, -torch.inf)
     return torch.softmax(z, dim=0)
 
 
