@@ -141,7 +141,10 @@ class DMP(nn.Module):
             or ``"decay"`` (Eq. 2 literally: it decays with s but never vanishes).
         settling_time: seconds appended after the movement in which the spring brings x to
             g at rest (default τ/2; see above).
-        dtype, device: of the parameters and buffers.
+        dtype, device: of the parameters and buffers. The constants (time grid, basis,
+            responses) are computed in float64 and rounded once to ``dtype``; a later
+            ``.to(dtype)`` re-derives them from the float64 values, so ``DMP(...).double()``
+            equals ``DMP(..., dtype=torch.float64)``.
 
     Example:
         >>> dmp = DMP(n_dims=2, n_basis=10, start=[0.0, 0.0], goal=[1.0, 0.5])
@@ -248,7 +251,7 @@ class DMP(nn.Module):
         )
         centres = _basis_argument("centres", centres, default_c, n_basis)
         widths = _basis_argument("widths", widths, default_h, n_basis)
-        self._check_construction_memory(factory["dtype"])
+        self._check_construction_memory()
         try:
             masters = self._constants(centres, widths)
             for name, value in masters.items():
@@ -294,7 +297,7 @@ class DMP(nn.Module):
         """Peak memory of :meth:`_constants`, roughly: O(T · n_basis) float64 numbers."""
         return 8 * self.n_samples * (12 * self.n_basis + 16)
 
-    def _check_construction_memory(self, dtype: torch.dtype) -> None:
+    def _check_construction_memory(self) -> None:
         need = self._construction_bytes()
         if need < MEMORY_CHECK_FROM:
             return
@@ -388,6 +391,18 @@ class DMP(nn.Module):
         Returns:
             A :class:`~torchdmp.Rollout` with (*batch, T, n_dims) positions, velocities,
             accelerations, forcing and coupling, and the phase and basis activations.
+
+        Raises:
+            InvalidArgumentError: an argument of the wrong shape, dtype or device, batch
+                shapes that do not broadcast, or a coupling term that is not callable or
+                returns the wrong shape, dtype or device.
+            NonFiniteError: an argument or the coupling term contains NaN or inf, or finite
+                inputs overflow the dtype in the roll-out (checked from the inputs'
+                magnitudes at the cost of one pass over them; the outputs are only scanned
+                when those magnitudes could overflow, or with a coupling term).
+            InsufficientMemoryError: the (*batch, T, n_dims) outputs do not fit into the
+                available memory (checked before allocating for outputs over 256 MiB), or an
+                allocation failed; the message gives the bytes needed.
         """
         if coupling is not None and not callable(coupling):
             raise InvalidArgumentError(
@@ -511,9 +526,9 @@ class DMP(nn.Module):
         drive = self.forcing_gain * theta * amp  # ≥ |f|
         state = self._free_gain * max(gap, self.tau * largest.get("start_velocity", 0.0))
         z = state + self._forced_gain * drive
-        acc = (self.alpha * (self.beta + 1.0) * z + drive) / self.tau**2
+        inner = (self.alpha + 1.0) * (self.beta + 1.0) * z + drive  # ≥ |α(−βy − v) + u|
         shape = max(1.0, self.forcing_gain) * theta * max(1.0, self._forced_gain)
-        return max(goal + z, z / self.tau, acc, drive, shape)
+        return max(goal + z, z / self.tau, inner, inner / self.tau**2, drive, shape)
 
     def _check_overflow(
         self,
