@@ -116,7 +116,7 @@ def as_tensor(
 
 def format_bytes(n: float) -> str:
     """``n`` bytes in readable units, e.g. '5.4 GB' (powers of 1000)."""
-    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+    for unit, size in (("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
         if n >= size:
             return f"{n / size:.3g} {unit}"
     return f"{int(n)} bytes"
