@@ -61,6 +61,12 @@ class PickAndPlaceConfig(ConfigMixin):
             K = 5, Σθ = 1.0 γ^u, Σg = 0.02 γ^u, γ = 0.9).
         grasp_weight: the 4 of 4 G(t); acceleration_divisor: the 250 of |ẍ|/250.
         failure_height: φ of a roll-out that could not be executed.
+        failure_acceleration: the most acceleration cost (Σ |ẍ|/250 / N, per primitive) a
+            failed roll-out is charged. Its desired path may have exploded (that is often why
+            it failed), and an unbounded cost would stretch PI²'s min–max normalisation until
+            a failure weighs like the best roll-out. A failure then costs at most
+            4·t_release/T₂ + ``failure_height`` + 2 ``failure_acceleration`` + the avoidance
+            term, itself bounded by the field's 30 · 0.15 m/s² (about 6.5 in all).
         goal_axes: end-effector axes in which the goals are explored (the paper: all, "xyz";
             "z" explores only the heights F1 and F2 are about).
         forcing_end, settling_time: how each primitive ends (see :class:`~torchdmp.DMP`):
@@ -98,6 +104,7 @@ class PickAndPlaceConfig(ConfigMixin):
     grasp_weight: float = 4.0
     acceleration_divisor: float = 250.0
     failure_height: float = 0.5
+    failure_acceleration: float = 1.0
     goal_axes: str = "xyz"
     forcing_end: str = "vanish"
     settling_time: float | None = None
@@ -130,6 +137,10 @@ class PickAndPlaceConfig(ConfigMixin):
             )
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
+        for name in ("failure_height", "failure_acceleration"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InvalidArgumentError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.exempt_tops not in ("all", "target"):
             raise InvalidArgumentError(
                 f"exempt_tops must be 'all' or 'target', got {self.exempt_tops!r}"
@@ -455,6 +466,15 @@ def eq25_costs(
     acc = [
         p.accelerations[..., :3].norm(dim=-1) / c.acceleration_divisor / m
         for p, m in zip(rollout.primitives, (m1, m2), strict=True)
+    ]
+    # a failed roll-out's (possibly exploded) desired path costs at most failure_acceleration
+    acc = [
+        torch.where(
+            executable[:, None],
+            a,
+            a * (c.failure_acceleration / a.sum(-1, keepdim=True).clamp_min(1e-300)).clamp(max=1),
+        )
+        for a in acc
     ]
     avoidance = [torch.zeros(k, n1, dtype=dtype), avoid.norm(dim=-1) / m2]
     transport = (torch.arange(n2) < c.release_index).to(dtype)  # G applies before release

@@ -97,6 +97,34 @@ def test_a_roll_out_that_cannot_be_executed_costs_a_finite_maximum() -> None:
     assert tot[1].item() == pytest.approx(tot[0].item() - 0.01 + fail, rel=1e-9)
 
 
+def test_a_failed_roll_out_with_an_exploded_path_costs_a_bounded_failure() -> None:
+    """A desired path accelerating at 10⁶ m/s² (diverged) is charged at most
+    ``failure_acceleration`` per primitive; an executable one is charged in full."""
+    config = PickAndPlaceConfig()
+    n1 = round(config.reach_duration / config.dt)
+    n2 = round(config.transport_duration / config.dt)
+    rollout = crafted_rollout(2, n1, n2, acc=1e6)
+    args = (torch.zeros(2, n2, 3, dtype=F64), torch.ones(2, n2, dtype=torch.bool))
+    costs = eq25_costs(
+        config,
+        0.65,
+        rollout,
+        *args,
+        torch.tensor([0.66, 0.66], dtype=F64),
+        torch.tensor([True, False]),
+    )
+    acc = costs.totals()["acceleration"]  # (K, 2)
+    # |ẍ| = 10⁶ on every sample: Σ |ẍ|/250/N = 10⁶/250 per primitive when executable
+    torch.testing.assert_close(acc[0], torch.full((2,), 1e6 / 250, dtype=F64))
+    torch.testing.assert_close(acc[1], torch.full((2,), config.failure_acceleration, dtype=F64))
+    bound = (
+        config.grasp_weight * config.release_index / n2
+        + config.failure_height
+        + 2 * config.failure_acceleration
+    )
+    assert costs.totals()["total"][1].item() == pytest.approx(bound)
+
+
 def test_coupling_pushes_the_held_object_away_and_spares_the_placement_shelf() -> None:
     """v0.1's reading of footnote 2 (``exempt_tops="target"``), hand-computed values."""
     g = SceneGeometry("up", exempt_tops="target")
