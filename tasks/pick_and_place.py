@@ -259,6 +259,7 @@ def avoidance_coupling(
         acc = avoidance_acceleration(sep, exempt, field)  # (*batch, 3)
         return torch.cat([acc, torch.zeros_like(x[..., 3:])], dim=-1)
 
+    coupling.until = until  # type: ignore[attr-defined]  # zero from then on: see Coupling
     return coupling
 
 
@@ -357,7 +358,8 @@ class Outcome:
 class PickAndPlace:
     """Roll out, execute and cost batched pick-and-place sequences."""
 
-    def __init__(self, config: PickAndPlaceConfig) -> None:
+    def __init__(self, config: PickAndPlaceConfig, nthread: int | None = None) -> None:
+        """``nthread``: MuJoCo's roll-out threads (default: one per CPU)."""
         from torchdmp.robot import MujocoExecutor, TaskSpaceMapper
 
         self.config = config
@@ -366,7 +368,7 @@ class PickAndPlace:
         # a roll-out counts as executable while IK tracks it within 1 cm (the executed path's
         # own tolerance); the cost then judges the outcome in simulation
         self.mapper = TaskSpaceMapper(dt=config.dt, tolerance=0.01, on_unreachable="report")
-        self.executor = MujocoExecutor(control_dt=config.dt)
+        self.executor = MujocoExecutor(control_dt=config.dt, nthread=nthread)
 
     def rollout(self, sequence: DMPSequence) -> tuple[SequenceRollout, torch.Tensor]:
         """DMP roll-out with obstacle avoidance in DMP 2; returns it and ẍ_avoid (K, T₂, 3)."""

@@ -481,6 +481,8 @@ def videos_or_warning(
 
 
 _WORLDS: dict[str, PickAndPlace] = {}
+#: MuJoCo threads of this process's simulator: all CPUs, or a share of them in a worker
+_THREADS: list[int | None] = [None]
 
 
 class Session:
@@ -523,7 +525,7 @@ def _run_job(
     torch.set_num_threads(1)
     config = session.config
     if config.direction not in _WORLDS:
-        _WORLDS[config.direction] = PickAndPlace(config)
+        _WORLDS[config.direction] = PickAndPlace(config, nthread=_THREADS[0])
     task = PickAndPlaceTask(config, _WORLDS[config.direction])
     t0 = time.perf_counter()
     result = run_session(
@@ -539,9 +541,11 @@ def _run_job(
     return result, time.perf_counter() - t0
 
 
-def _worker_init(parent_pid: int) -> None:
+def _worker_init(parent_pid: int, jobs: int) -> None:
     cli.headless()
     cli.die_with_parent(parent_pid)
+    # the workers share the CPUs: more MuJoCo threads than cores only adds switching
+    _THREADS[0] = max(1, (os.cpu_count() or 1) // jobs)
 
 
 def print_table(results: dict) -> None:
@@ -596,11 +600,12 @@ def run_sessions(
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
+    workers = min(args.jobs, len(plan)) or 1
     with ProcessPoolExecutor(
-        min(args.jobs, len(plan)) or 1,
+        workers,
         mp_context=mp.get_context("spawn"),
         initializer=_worker_init,
-        initargs=(os.getpid(),),
+        initargs=(os.getpid(), workers),
     ) as pool:
         futures = {pool.submit(run, s): s for s in plan}
         for future in as_completed(futures):

@@ -389,3 +389,34 @@ def test_the_gate_stays_close_to_eq2_and_is_continuous() -> None:
     assert (literal.basis.sum(-1)[moving] - factor[moving]).abs().max() <= 0.01 + 1e-9
     assert factor[dmp.movement_samples - 1] < 1e-3  # → 0 continuously at t = duration
     assert (factor[~moving] == 0).all()
+
+
+def test_a_coupling_that_declares_until_is_continued_in_closed_form() -> None:
+    """Stepping only up to ``until`` and continuing in closed form equals stepping all the
+    way with a coupling that is zero from then on."""
+    torch.manual_seed(5)
+    dmp = DMP(3, 10, forcing_gain=KAPPA, start=[0.1, 0.2, 0.3], goal=[0.9, -0.2, 0.4], dtype=F64)
+    theta = 2.0 * torch.randn(4, 3, 10, dtype=F64)
+
+    def field(t, x, xd):
+        return -30.0 * (x - 0.5) * (t < 0.62)
+
+    class Until:
+        until = 0.62
+
+        def __call__(self, t, x, xd):
+            return field(t, x, xd)
+
+    with torch.no_grad():
+        stepped = dmp(theta=theta, coupling=field)
+        shortcut = dmp(theta=theta, coupling=Until())
+    for name in ("positions", "velocities", "accelerations", "coupling"):
+        torch.testing.assert_close(
+            getattr(shortcut, name), getattr(stepped, name), atol=1e-12, rtol=0
+        )
+    assert (stepped.coupling[:, 62:] == 0).all() and (stepped.coupling[:, 61] != 0).all()
+    with torch.no_grad():  # until = 0: the closed form, coupling zero
+        zero = type("Zero", (), {"until": 0.0, "__call__": lambda self, t, x, xd: x})()
+        torch.testing.assert_close(
+            dmp(theta=theta, coupling=zero).positions, dmp(theta=theta).positions
+        )

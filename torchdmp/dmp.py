@@ -15,7 +15,11 @@ from torchdmp.exceptions import InsufficientMemoryError, InvalidArgumentError, N
 from torchdmp.rollout import Rollout
 
 Coupling = Callable[[float, torch.Tensor, torch.Tensor], torch.Tensor]
-"""Coupling term c(t, x, ẋ) → (*batch, n_dims), e.g. obstacle avoidance (Eq. 24)."""
+"""Coupling term c(t, x, ẋ) → (*batch, n_dims), e.g. obstacle avoidance (Eq. 24).
+
+A coupling term may declare an attribute ``until`` (seconds from the primitive's start): it
+promises to be zero from then on, and the roll-out is stepped only up to there and continued
+in closed form (the same numbers, to rounding, at a fraction of the cost)."""
 
 Amplitude = Literal["goal-start", "none"]
 ForcingEnd = Literal["vanish", "decay"]
@@ -430,7 +434,7 @@ class DMP(nn.Module):
                 c = None
                 u = forcing
             else:
-                y, v, c = self._stepwise(goal, start, v_start, forcing, coupling)
+                y, v, c = self._stepwise(theta, goal, start, v_start, forcing, coupling)
                 u = forcing + c
             tau = self.tau
             positions = goal[..., None, :] + y
@@ -593,6 +597,7 @@ class DMP(nn.Module):
 
     def _stepwise(
         self,
+        theta: torch.Tensor,
         goal: torch.Tensor,
         start: torch.Tensor,
         v_start: torch.Tensor,
@@ -607,7 +612,10 @@ class DMP(nn.Module):
         v = (self.tau * v_start).expand(*batch, self.n_dims)
         ys, vs, cs = [], [], []
         times = self.time.tolist()
-        for i in range(self.n_samples):
+        # a coupling term that declares ``until`` is zero from then on: step only up to there
+        until = float(getattr(coupling, "until", math.inf))
+        n_coupled = sum(1 for t in times if t < until - 1e-9 * self.dt)
+        for i in range(n_coupled):
             x = goal + y
             c = coupling(times[i], x, v / self.tau)
             c = self._coupling_value(c, batch, forcing, times[i])
@@ -622,7 +630,28 @@ class DMP(nn.Module):
                     phi[0][0] * y + phi[0][1] * v + g0[0] * f_now + g1[0] * f_next + gc[0] * c,
                     phi[1][0] * y + phi[1][1] * v + g0[1] * f_now + g1[1] * f_next + gc[1] * c,
                 )
-        return torch.stack(ys, -2), torch.stack(vs, -2), torch.stack(cs, -2)
+        if n_coupled == self.n_samples:
+            return torch.stack(ys, -2), torch.stack(vs, -2), torch.stack(cs, -2)
+        # the rest is uncoupled and linear: the closed form plus the free response of the
+        # state difference the coupling made, z_i = z̄_i + Φ^{i−m} (z_m − z̄_m) for i ≥ m
+        y_bar, v_bar = self._closed_form(theta, goal, start, v_start)  # (*batch, T, D)
+        m = n_coupled
+        dy, dv = y - y_bar[..., m, :], v - v_bar[..., m, :]  # (*batch, D)
+        free = self._free[: self.n_samples - m, :, :, None]  # (T − m, 2, 2, 1): Φ^{i−m}
+        tail_y = (
+            y_bar[..., m:, :] + free[:, 0, 0] * dy[..., None, :] + free[:, 0, 1] * dv[..., None, :]
+        )
+        tail_v = (
+            v_bar[..., m:, :] + free[:, 1, 0] * dy[..., None, :] + free[:, 1, 1] * dv[..., None, :]
+        )
+        zeros = torch.zeros_like(tail_y)
+        if not ys:
+            return tail_y, tail_v, zeros
+        return (
+            torch.cat([torch.stack(ys, -2), tail_y], -2),
+            torch.cat([torch.stack(vs, -2), tail_v], -2),
+            torch.cat([torch.stack(cs, -2), zeros], -2),
+        )
 
     def _coupling_value(
         self, c: object, batch: torch.Size, like: torch.Tensor, t: float
