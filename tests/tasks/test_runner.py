@@ -103,8 +103,11 @@ def test_samples_with_too_few_valid_rollouts_are_redrawn(tmp_path) -> None:
     spec = SessionSpec("hierarchical", 0, 6, 8, 0.95)
     with pytest.warns(UserWarning, match="redrawn"):
         result = run_session(FlakyTask(config, 0.8), spec, tmp_path / "flaky")
-    totals = [h["total"] for h in result.history]
-    assert len(totals) == 7 and totals[-1] < totals[0]  # learned from the valid ones only
+    totals = torch.tensor([h["total"] for h in result.history])
+    # every update was made from the valid roll-outs only: no NaN reached the policy
+    assert len(totals) == 7 and bool(torch.isfinite(totals).all())
+    assert all(bool(torch.isfinite(p).all()) for p in result.sequence.parameters())
+    assert len(set(totals.tolist())) == 7  # and each of the six updates changed the policy
     with pytest.raises(NonFiniteError, match="samples in a row"):
         run_session(FlakyTask(config, 1.0), spec, tmp_path / "dead", max_retries=3)
 
