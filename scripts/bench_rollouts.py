@@ -47,7 +47,8 @@ def best_time(fn, repeats: int, min_time: float = 0.2) -> float:
 def torchdmp_rollout(k: int) -> tuple[float, float]:
     """(roll-outs per second, seconds per PI² update) for the 7-D DMP at batch K."""
     gen = torch.Generator().manual_seed(0)
-    dmp = DMP(7, 10, duration=1.0, dt=1 / 300, start=[0.0] * 7, goal=[1.0] * 7)
+    # 300 steps, as movement_primitives rolls out: no settling phase appended
+    dmp = DMP(7, 10, duration=1.0, dt=1 / 300, settling_time=0.0, start=[0.0] * 7, goal=[1.0] * 7)
     theta = 10 * torch.randn(k, 7, 10, generator=gen)
 
     def rollout() -> None:
