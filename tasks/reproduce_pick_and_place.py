@@ -434,13 +434,30 @@ def write_figures(
         figures.save(fig, out / "paths_strategies.png")
 
 
-def write_videos(
-    out: Path, sessions: dict[str, list[SessionResult]], tasks: dict[str, PickAndPlaceTask]
-) -> list[str]:
+def _render_video(path: Path, qpos) -> str:
+    """One GIF, written atomically (also in a worker process)."""
     from torchdmp.checkpoint import temporary_path
     from torchdmp.robot.render import render_rollout_gif
 
-    written = []
+    cli.headless()
+    tmp = temporary_path(path, ".gif")
+    try:
+        render_rollout_gif(tmp, qpos, fps=15)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path.name
+
+
+def write_videos(
+    out: Path,
+    sessions: dict[str, list[SessionResult]],
+    tasks: dict[str, PickAndPlaceTask],
+    jobs: int = 1,
+) -> list[str]:
+    """The initial and learned motions of seed 0, up and down, as GIFs (rendered in ``jobs``
+    processes: rendering is most of the time)."""
+    videos = []
     for n in ("up-hierarchical", "down-hierarchical"):
         if n not in sessions:
             continue
@@ -448,18 +465,27 @@ def write_videos(
         for label, seq in (("initial", task.make_sequence()), ("learned", sessions[n][0].sequence)):
             outcome = task.world.run(seq)
             path = out / f"video_{n.split('-')[0]}_{label}.gif"
-            tmp = temporary_path(path, ".gif")
-            try:
-                render_rollout_gif(tmp, outcome.execution.qpos[0].numpy(), fps=15)
-                tmp.replace(path)
-            finally:
-                tmp.unlink(missing_ok=True)
-            written.append(path.name)
-    return written
+            videos.append((path, outcome.execution.qpos[0].numpy()))
+    if jobs == 1 or len(videos) < 2:
+        return [_render_video(path, q) for path, q in videos]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    workers = min(jobs, len(videos))
+    with ProcessPoolExecutor(
+        workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(os.getpid(), workers),
+    ) as pool:
+        return list(pool.map(_render_video, *zip(*videos, strict=True)))
 
 
 def videos_or_warning(
-    out: Path, sessions: dict[str, list[SessionResult]], tasks: dict[str, PickAndPlaceTask]
+    out: Path,
+    sessions: dict[str, list[SessionResult]],
+    tasks: dict[str, PickAndPlaceTask],
+    jobs: int = 1,
 ) -> list[str]:
     """:func:`write_videos`, or one warning line when this machine cannot render (no
     display and no EGL/OSMesa): the learning's results are kept either way."""
@@ -468,7 +494,7 @@ def videos_or_warning(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # GLFW's own multi-line warnings
-            return write_videos(out, sessions, tasks)
+            return write_videos(out, sessions, tasks, jobs)
     except Exception as err:  # mujoco.FatalError, OpenGL import errors, ...
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(
@@ -697,7 +723,7 @@ def main(argv: list[str] | None = None) -> int:
     results["config"] = run_config(base, sessions)
     atomic_write_json(out / "results.json", results)
     write_figures(out, results, sessions, tasks)
-    videos = [] if args.no_video else videos_or_warning(out, sessions, tasks)
+    videos = [] if args.no_video else videos_or_warning(out, sessions, tasks, args.jobs)
     print_table(results)
     learned = [t for ts in timing.values() for t in ts]
     elapsed = time.perf_counter() - start
