@@ -125,6 +125,23 @@ def point(dims: int) -> Callable[[str], tuple[float, ...]]:
     return parse
 
 
+def add_ending_options(parser: argparse.ArgumentParser, defaults: dict[str, Any]) -> None:
+    """``--forcing-end`` and ``--settling-time``: how each DMP of a task ends."""
+    parser.add_argument(
+        "--forcing-end",
+        choices=("vanish", "decay"),
+        default=defaults["forcing_end"],
+        help="'vanish': each DMP's forcing is gated to zero at the end of its movement and a "
+        "settling phase follows; 'decay': Eq. 2 literally (v0.1)",
+    )
+    parser.add_argument(
+        "--settling-time",
+        type=nonnegative_float,
+        default=defaults["settling_time"],
+        help="seconds of settling appended to each DMP (None: tau/2)",
+    )
+
+
 def check_unique(parser: argparse.ArgumentParser, option: str, values: Sequence[Any]) -> None:
     """Refuse a value given twice (``--seeds 0 0`` would run one session twice)."""
     seen = set()

@@ -35,7 +35,7 @@ import torch
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.tasks.avoidance import AvoidanceField, avoidance_acceleration, cylinder_box_vectors
-from torchdmp.tasks.runner import ConfigMixin
+from torchdmp.tasks.runner import ConfigMixin, check_primitive_ending
 
 Direction = Literal["up", "down"]
 
@@ -145,16 +145,7 @@ class PickAndPlaceConfig(ConfigMixin):
             raise InvalidArgumentError(
                 f"exempt_tops must be 'all' or 'target', got {self.exempt_tops!r}"
             )
-        if self.forcing_end not in ("vanish", "decay"):
-            raise InvalidArgumentError(
-                f"forcing_end must be 'vanish' or 'decay', got {self.forcing_end!r}"
-            )
-        if self.settling_time is not None and not (
-            math.isfinite(self.settling_time) and self.settling_time >= 0
-        ):
-            raise InvalidArgumentError(
-                f"settling_time must be None or a finite number >= 0, got {self.settling_time!r}"
-            )
+        check_primitive_ending(self.forcing_end, self.settling_time)
         if not self.goal_axes or set(self.goal_axes) - set("xyz"):
             raise InvalidArgumentError(
                 "goal_axes must be a non-empty combination of 'x', 'y', 'z', "

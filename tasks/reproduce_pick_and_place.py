@@ -128,19 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=4,
         help="log the side-view figure to TensorBoard every N updates (0: never)",
     )
-    p.add_argument(
-        "--forcing-end",
-        choices=("vanish", "decay"),
-        default=d["forcing_end"],
-        help="'vanish': each DMP's forcing is gated to zero at the end of its movement and a "
-        "settling phase follows; 'decay': Eq. 2 literally (v0.1)",
-    )
-    p.add_argument(
-        "--settling-time",
-        type=cli.nonnegative_float,
-        default=d["settling_time"],
-        help="seconds of settling appended to each DMP (None: tau/2)",
-    )
+    cli.add_ending_options(p, d)
     p.add_argument(
         "--exempt-tops",
         choices=("all", "target"),

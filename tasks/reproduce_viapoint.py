@@ -153,19 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also learn the final goal g₂ (the paper learns only the subgoal g₁)",
     )
-    p.add_argument(
-        "--forcing-end",
-        choices=("vanish", "decay"),
-        default=d["forcing_end"],
-        help="'vanish': the forcing term is gated to zero at the end of each DMP's movement; "
-        "'decay': Eq. 2 literally (v0.1)",
-    )
-    p.add_argument(
-        "--settling-time",
-        type=cli.nonnegative_float,
-        default=d["settling_time"],
-        help="seconds of settling appended to each DMP (None: tau/2)",
-    )
+    cli.add_ending_options(p, d)
     p.add_argument(
         "--figure-every",
         type=cli.integer(0),

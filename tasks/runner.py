@@ -21,6 +21,7 @@ torch is imported on first use, so that command lines can parse their arguments 
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import warnings
@@ -30,7 +31,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from torchdmp.checkpoint import atomic_torch_save, remove_stale_temporaries, torch_load
-from torchdmp.exceptions import CheckpointError, NonFiniteError, TorchDMPWarning
+from torchdmp.exceptions import (
+    CheckpointError,
+    InvalidArgumentError,
+    NonFiniteError,
+    TorchDMPWarning,
+)
 
 if TYPE_CHECKING:
     import torch
@@ -51,6 +57,21 @@ class ConfigMixin:
     def replace(self, **changes):
         """A copy with some settings changed (validated again by ``__post_init__``)."""
         return type(self)(**{**asdict(self), **changes})  # type: ignore[call-overload]
+
+
+def check_primitive_ending(forcing_end: str, settling_time: float | None) -> None:
+    """Validate a task configuration's ``forcing_end`` and ``settling_time`` (see
+    :class:`~torchdmp.DMP`) when the configuration is made, before any DMP is built."""
+    if forcing_end not in ("vanish", "decay"):
+        raise InvalidArgumentError(f"forcing_end must be 'vanish' or 'decay', got {forcing_end!r}")
+    if settling_time is not None and not (
+        isinstance(settling_time, int | float)
+        and math.isfinite(settling_time)
+        and settling_time >= 0
+    ):
+        raise InvalidArgumentError(
+            f"settling_time must be None or a finite number >= 0, got {settling_time!r}"
+        )
 
 
 class LearningTask(Protocol):

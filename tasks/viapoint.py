@@ -26,7 +26,7 @@ import torch
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.pi2_updates import control_cost
-from torchdmp.tasks.runner import ConfigMixin
+from torchdmp.tasks.runner import ConfigMixin, check_primitive_ending
 
 
 @dataclass
@@ -112,16 +112,7 @@ class ViapointConfig(ConfigMixin):
                     f"via_times[{d}] = {t} lies outside DMP {d + 1}'s duration "
                     f"[0, {(n - 1) * self.dt:.3g}] s (its last sample)"
                 )
-        if self.forcing_end not in ("vanish", "decay"):
-            raise InvalidArgumentError(
-                f"forcing_end must be 'vanish' or 'decay', got {self.forcing_end!r}"
-            )
-        if self.settling_time is not None and not (
-            math.isfinite(self.settling_time) and self.settling_time >= 0
-        ):
-            raise InvalidArgumentError(
-                f"settling_time must be None or a finite number >= 0, got {self.settling_time!r}"
-            )
+        check_primitive_ending(self.forcing_end, self.settling_time)
         if self.n_rollouts < 2:
             raise InvalidArgumentError(f"n_rollouts (K) must be at least 2, got {self.n_rollouts}")
         if self.n_updates < 0:
