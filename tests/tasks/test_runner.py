@@ -164,7 +164,9 @@ def test_tensorboard_keeps_every_step_once_across_a_sigkill(tmp_path, in_batch: 
     assert [s for s, _ in ref["eval/total"]] == [0, 1, 2, 3, 4, 5]
     assert [s for s, _ in ref["rollouts/cost_mean"]] == [1, 2, 3, 4, 5]
     for tag in ("eval/total", "rollouts/cost_mean", "exploration/sigma_shape_dmp1"):
-        assert resumed[tag] == pytest.approx(ref[tag]), tag
+        assert [step for step, _ in resumed[tag]] == [step for step, _ in ref[tag]], tag
+        values = [value for _, value in resumed[tag]]
+        assert values == pytest.approx([value for _, value in ref[tag]]), tag
 
 
 # ------------------------------------------------------------------ the reproductions' checks
