@@ -464,7 +464,7 @@ def write_videos(
         workers,
         mp_context=mp.get_context("spawn"),
         initializer=_worker_init,
-        initargs=(os.getpid(), workers),
+        initargs=(os.getpid(),),
     ) as pool:
         return list(pool.map(_render_video, *zip(*videos, strict=True)))
 
@@ -495,8 +495,6 @@ def videos_or_warning(
 
 
 _WORLDS: dict[str, PickAndPlace] = {}
-#: MuJoCo threads of this process's simulator: all CPUs, or a share of them in a worker
-_THREADS: list[int | None] = [None]
 
 
 class Session:
@@ -539,7 +537,7 @@ def _run_job(
     torch.set_num_threads(1)
     config = session.config
     if config.direction not in _WORLDS:
-        _WORLDS[config.direction] = PickAndPlace(config, nthread=_THREADS[0])
+        _WORLDS[config.direction] = PickAndPlace(config)
     task = PickAndPlaceTask(config, _WORLDS[config.direction])
     t0 = time.perf_counter()
     result = run_session(
@@ -555,11 +553,12 @@ def _run_job(
     return result, time.perf_counter() - t0
 
 
-def _worker_init(parent_pid: int, jobs: int) -> None:
+def _worker_init(parent_pid: int) -> None:
+    # MuJoCo keeps one thread per CPU in every worker: while one worker is in its Python code
+    # (DMP roll-out, IK), the other's simulation uses the idle core (one thread per worker
+    # was measured about 20 % slower on 2 cores)
     cli.headless()
     cli.die_with_parent(parent_pid)
-    # the workers share the CPUs: more MuJoCo threads than cores only adds switching
-    _THREADS[0] = max(1, (os.cpu_count() or 1) // jobs)
 
 
 def print_table(results: dict) -> None:
@@ -614,12 +613,11 @@ def run_sessions(
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    workers = min(args.jobs, len(plan)) or 1
     with ProcessPoolExecutor(
-        workers,
+        min(args.jobs, len(plan)) or 1,
         mp_context=mp.get_context("spawn"),
         initializer=_worker_init,
-        initargs=(os.getpid(), workers),
+        initargs=(os.getpid(),),
     ) as pool:
         futures = {pool.submit(run, s): s for s in plan}
         for future in as_completed(futures):
