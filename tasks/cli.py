@@ -125,6 +125,46 @@ def point(dims: int) -> Callable[[str], tuple[float, ...]]:
     return parse
 
 
+def add_learning_options(
+    parser: argparse.ArgumentParser, defaults: dict[str, Any], *, sessions: str, goals: str
+) -> None:
+    """The options both reproductions share: seeds, updates, K, Σθ, Σg and γ.
+
+    ``sessions`` says what a seed stands for, ``goals`` which goals Σg explores."""
+    parser.add_argument(
+        "--seeds",
+        type=seed,
+        nargs="+",
+        default=[0, 1, 2, 3, 4],
+        metavar="SEED",
+        help=f"{sessions} (distinct integers >= 0)",
+    )
+    parser.add_argument(
+        "--updates", type=integer(0), default=defaults["n_updates"], help="PI² updates per session"
+    )
+    parser.add_argument(
+        "--rollouts",
+        type=integer(2),
+        default=defaults["n_rollouts"],
+        help="K, roll-outs per update (>= 2)",
+    )
+    parser.add_argument(
+        "--sigma-shape",
+        type=positive_float,
+        default=defaults["sigma_shape"],
+        help="Σθ, exploration std of the shapes at update 0 (> 0)",
+    )
+    parser.add_argument(
+        "--sigma-goal",
+        type=nonnegative_float,
+        default=defaults["sigma_goal"],
+        help=f"Σg, exploration std of {goals} at update 0 (>= 0)",
+    )
+    parser.add_argument(
+        "--decay", type=unit_interval, default=defaults["decay"], help="γ in (0, 1]: σ_u = σ γ^u"
+    )
+
+
 def add_ending_options(parser: argparse.ArgumentParser, defaults: dict[str, Any]) -> None:
     """``--forcing-end`` and ``--settling-time``: how each DMP of a task ends."""
     parser.add_argument(

@@ -90,37 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="EXPERIMENT",
         help=f"direction-strategy pairs, from {' '.join(EXPERIMENTS)}",
     )
-    p.add_argument(
-        "--seeds",
-        type=cli.seed,
-        nargs="+",
-        default=[0, 1, 2, 3, 4],
-        metavar="SEED",
-        help="one learning session per seed and experiment (distinct integers >= 0)",
-    )
-    p.add_argument(
-        "--updates", type=cli.integer(0), default=d["n_updates"], help="PI² updates per session"
-    )
-    p.add_argument(
-        "--rollouts",
-        type=cli.integer(2),
-        default=d["n_rollouts"],
-        help="K, roll-outs per update (>= 2)",
-    )
-    p.add_argument(
-        "--sigma-shape",
-        type=cli.positive_float,
-        default=d["sigma_shape"],
-        help="Σθ, exploration std of the shapes at update 0 (> 0)",
-    )
-    p.add_argument(
-        "--sigma-goal",
-        type=cli.nonnegative_float,
-        default=d["sigma_goal"],
-        help="Σg, exploration std of the goals at update 0, metres (>= 0)",
-    )
-    p.add_argument(
-        "--decay", type=cli.unit_interval, default=d["decay"], help="γ in (0, 1]: σ_u = σ γ^u"
+    cli.add_learning_options(
+        p, d, sessions="one learning session per seed and experiment", goals="the goals (m)"
     )
     p.add_argument(
         "--figure-every",

@@ -81,38 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="STRATEGY",
         help=f"learning strategies to run, from {' '.join(STRATEGY_ORDER)}",
     )
-    p.add_argument(
-        "--seeds",
-        type=cli.seed,
-        nargs="+",
-        default=[0, 1, 2, 3, 4],
-        metavar="SEED",
-        help="one learning session per seed (distinct integers >= 0)",
-    )
-    p.add_argument(
-        "--updates", type=cli.integer(0), default=d["n_updates"], help="PI² updates per session"
-    )
-    p.add_argument(
-        "--rollouts",
-        type=cli.integer(2),
-        default=d["n_rollouts"],
-        help="K, roll-outs per update (>= 2)",
-    )
-    p.add_argument(
-        "--sigma-shape",
-        type=cli.positive_float,
-        default=d["sigma_shape"],
-        help="Σθ, exploration std of the shapes at update 0 (> 0)",
-    )
-    p.add_argument(
-        "--sigma-goal",
-        type=cli.nonnegative_float,
-        default=d["sigma_goal"],
-        help="Σg, exploration std of the subgoal at update 0 (>= 0)",
-    )
-    p.add_argument(
-        "--decay", type=cli.unit_interval, default=d["decay"], help="γ in (0, 1]: σ_u = σ γ^u"
-    )
+    cli.add_learning_options(p, d, sessions="one learning session per seed", goals="the subgoal")
     p.add_argument(
         "--eliteness",
         type=cli.positive_float,
