@@ -182,6 +182,24 @@ def add_ending_options(parser: argparse.ArgumentParser, defaults: dict[str, Any]
     )
 
 
+def find_checkpoints(prog: str, plan: Sequence[Any]) -> list:
+    """The resumable checkpoints of the planned sessions (each with ``dir`` and
+    ``settings``); exits with one line if one is unreadable or was made under other
+    settings."""
+    from torchdmp.exceptions import CheckpointError
+    from torchdmp.tasks.runner import inspect_session
+
+    found = []
+    for session in plan:
+        try:
+            status = inspect_session(session.dir, session.settings)
+        except CheckpointError as err:
+            fail(prog, str(err), code=2 if "other settings" in str(err) else 1)
+        if status is not None:
+            found.append(status)
+    return found
+
+
 def check_unique(parser: argparse.ArgumentParser, option: str, values: Sequence[Any]) -> None:
     """Refuse a value given twice (``--seeds 0 0`` would run one session twice)."""
     seen = set()

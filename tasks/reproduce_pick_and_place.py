@@ -548,23 +548,6 @@ def print_table(results: dict) -> None:
         print(f"  {PAPER_FINDINGS[key]}: {verdict}")
 
 
-def find_checkpoints(plan: list[Session]) -> list:
-    """The resumable checkpoints of the planned sessions; exits with one line if one is
-    unreadable or was made under other settings."""
-    from torchdmp.exceptions import CheckpointError
-    from torchdmp.tasks.runner import inspect_session
-
-    found = []
-    for session in plan:
-        try:
-            status = inspect_session(session.dir, session.settings)
-        except CheckpointError as err:
-            cli.fail(PROG, str(err), code=2 if "other settings" in str(err) else 1)
-        if status is not None:
-            found.append(status)
-    return found
-
-
 def run_sessions(
     plan: list[Session], args: argparse.Namespace, bar: cli.Progress
 ) -> dict[tuple[str, int], tuple[SessionResult, float]]:
@@ -642,7 +625,7 @@ def main(argv: list[str] | None = None) -> int:
         direction, _, strategy = name.partition("-")
         config = base.replace(direction=direction, strategy=strategy)
         plan += [Session(out, config, seed) for seed in args.seeds]
-    found = [] if args.restart else find_checkpoints(plan)
+    found = [] if args.restart else cli.find_checkpoints(PROG, plan)
     lock = cli.prepare_out(PROG, out)  # noqa: F841 (held until the process ends)
     if args.restart:
         cli.discard([p for s in plan for p in (s.dir, s.tensorboard)])

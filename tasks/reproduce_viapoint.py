@@ -362,23 +362,6 @@ class Session:
         self.tensorboard = out / "tensorboard" / strategy / f"seed{seed}"
 
 
-def find_checkpoints(plan: list[Session]) -> list:
-    """The resumable checkpoints of the planned sessions; exits with one line if one is
-    unreadable or was made under other settings."""
-    from torchdmp.exceptions import CheckpointError
-    from torchdmp.tasks.runner import inspect_session
-
-    found = []
-    for session in plan:
-        try:
-            status = inspect_session(session.dir, session.settings)
-        except CheckpointError as err:
-            cli.fail(PROG, str(err), code=2 if "other settings" in str(err) else 1)
-        if status is not None:
-            found.append(status)
-    return found
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -402,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # tiny tensors: threading costs more than it gains
     out_dir: Path = args.out
     plan = [Session(out_dir, config, s, seed) for s in args.strategies for seed in args.seeds]
-    found = [] if args.restart else find_checkpoints(plan)
+    found = [] if args.restart else cli.find_checkpoints(PROG, plan)
     lock = cli.prepare_out(PROG, out_dir)  # noqa: F841 (held until the process ends)
     if args.restart:
         cli.discard([p for s in plan for p in (s.dir, s.tensorboard)])
