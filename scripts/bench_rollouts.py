@@ -1,14 +1,23 @@
-"""Benchmark: batched torchdmp roll-outs and PI² updates vs movement_primitives (one at a time).
+"""Benchmark: batched torchdmp roll-outs beside a naive loop, the machine's copy floor and a peer.
 
-Measures, for a 7-D DMP with 10 basis functions and 300 steps (1 s at 300 Hz):
-  * roll-outs per second of ``DMP.forward`` at K = 8, 64, 1000, 10000 (one batched call);
-  * the time of one whole PI² update (sample, roll out, cost, step) at each K;
-  * the same roll-out with movement_primitives' ``DMP.open_loop`` (one roll-out per call, its
-    RK4 Cython stepper, integration step = 1/300 s), when that package is installed;
-  * one PI² update of a two-primitive 3-D sequence with K = 8 (target: at most 10 ms).
+For a 7-D DMP with 10 basis functions and 300 steps (1 s at 300 Hz), float32, in one run:
 
-Prints a table and writes JSON. Absolute times are noisy on shared machines; the ratios
-within one run are the figures to quote.
+* **torchdmp**: roll-outs per second of one batched ``DMP.forward`` call (exact closed form);
+* **naive loop**: a plain batched explicit-Euler torch loop over the 300 steps (forcing term
+  by one product, then the transformation system step by step), writing the same four
+  (K, T, D) outputs;
+* **copy floor**: the time to write four (K, T, D) float32 tensors with ``copy_`` into
+  preallocated outputs, the most the memory system allows for that much output; the
+  **allocating floor** does the same into new tensors (``clone``), which also pays for fresh
+  pages from the kernel;
+* **movement_primitives** (if installed): ``DMP.open_loop``, one roll-out per call (its RK4
+  Cython stepper at the same 1/300 s step);
+* one whole PI² update (explore, roll out, cost, step) at each K, and one of a two-primitive
+  3-D sequence at K = 8.
+
+Everything is measured twice: with the C library's default allocator, then after
+:func:`torchdmp.retain_freed_memory` (which cannot be undone, hence this order). Ratios within
+one run are the figures to quote; absolute times are noisy on shared machines.
 
     python scripts/bench_rollouts.py --out runs/bench_rollouts.json
 """
@@ -19,16 +28,26 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-import torch
+if TYPE_CHECKING:  # imported lazily at run time, so that --help is instant
+    import torch
 
-from torchdmp import DMP, PI2, DMPSequence
+    from torchdmp import DMP
+
+N_DIMS, N_BASIS, STEPS = 7, 10, 300
+
+#: issue 11's targets: share of the copy floor and speed-up over the naive loop from K = 1000
+TARGET_FLOOR_SHARE, TARGET_NAIVE_RATIO = 0.40, 3.0
+TARGET_CALL_MS_K8, TARGET_UPDATE_MS = 0.15, {1000: 5.0, 10000: 50.0}
+TARGET_SEQUENCE_MS = 1.0
 
 
-def best_time(fn, repeats: int, min_time: float = 0.2) -> float:
+def best_time(fn: Callable[[], object], repeats: int = 7, min_time: float = 0.2) -> float:
     """Median seconds per call over ``repeats`` batches, each batch lasting ≥ ``min_time``."""
     fn()  # warm-up
     times = []
@@ -41,21 +60,76 @@ def best_time(fn, repeats: int, min_time: float = 0.2) -> float:
             if elapsed >= min_time:
                 break
         times.append(elapsed / n)
-    return float(np.median(times))
+    times.sort()
+    return times[len(times) // 2]
 
 
-def torchdmp_rollout(k: int) -> tuple[float, float]:
-    """(roll-outs per second, seconds per PI² update) for the 7-D DMP at batch K."""
-    gen = torch.Generator().manual_seed(0)
+def make_dmp() -> DMP:
+    from torchdmp import DMP
+
     # 300 steps, as movement_primitives rolls out: no settling phase appended
-    dmp = DMP(7, 10, duration=1.0, dt=1 / 300, settling_time=0.0, start=[0.0] * 7, goal=[1.0] * 7)
-    theta = 10 * torch.randn(k, 7, 10, generator=gen)
+    return DMP(
+        N_DIMS,
+        N_BASIS,
+        duration=1.0,
+        dt=1 / STEPS,
+        settling_time=0.0,
+        start=[0.0] * N_DIMS,
+        goal=[1.0] * N_DIMS,
+    )
 
-    def rollout() -> None:
-        with torch.no_grad():
-            dmp(theta=theta)
 
-    per_call = best_time(rollout, repeats=5)
+def naive_loop(dmp: DMP, theta: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The ~15-line baseline: forcing by one product, then explicit Euler over time."""
+    import torch
+
+    k, t_steps, d = theta.shape[0], dmp.n_samples, dmp.n_dims
+    amp = (dmp.goal - dmp.start).detach()
+    forcing = torch.einsum("tb,kdb->ktd", dmp.basis, theta) * amp  # (K, T, D)
+    x = dmp.start.expand(k, d).clone()
+    xd = torch.zeros(k, d)
+    pos, vel, acc = (torch.empty(k, t_steps, d) for _ in range(3))
+    a, b, tau, dt, g = dmp.alpha, dmp.beta, dmp.tau, dmp.dt, dmp.goal.detach()
+    for i in range(t_steps):
+        xdd = (a * (b * (g - x) - tau * xd) + forcing[:, i]) / tau**2
+        pos[:, i], vel[:, i], acc[:, i] = x, xd, xdd
+        xd = xd + dt * xdd
+        x = x + dt * xd
+    return pos, vel, acc, forcing
+
+
+def rollout_rates(k: int) -> dict[str, float]:
+    """Roll-outs per second of torchdmp, the naive loop and both floors at batch ``k``."""
+    import torch
+
+    dmp = make_dmp()
+    gen = torch.Generator().manual_seed(0)
+    theta = 10 * torch.randn(k, N_DIMS, N_BASIS, generator=gen)
+    src = torch.randn(k, STEPS, N_DIMS, generator=gen)
+    outs = [torch.empty_like(src) for _ in range(4)]
+
+    def copy_floor() -> None:
+        for out in outs:
+            out.copy_(src)
+
+    with torch.no_grad():
+        rates = {
+            "torchdmp": k / best_time(lambda: dmp(theta=theta)),
+            "naive_loop": k / best_time(lambda: naive_loop(dmp, theta), repeats=3),
+            "copy_floor": k / best_time(copy_floor),
+            "allocating_floor": k / best_time(lambda: [src.clone() for _ in range(4)]),
+        }
+    per_call_ms = 1e3 * k / rates["torchdmp"]
+    return {**rates, "call_ms": per_call_ms}
+
+
+def pi2_update_ms(k: int) -> float:
+    """Milliseconds per whole PI² update (explore, roll out, cost, step) at batch ``k``."""
+    import torch
+
+    from torchdmp import PI2
+
+    dmp = make_dmp()
     opt = PI2(
         dmp.pi2_groups(1.0, 0.02), n_rollouts=k, strategy="hierarchical", seed=0, control_cost=1e-6
     )
@@ -65,11 +139,15 @@ def torchdmp_rollout(k: int) -> tuple[float, float]:
             out = dmp()
         opt.step((out.velocities**2).sum(-1))
 
-    return k / per_call, best_time(update, repeats=5)
+    return 1e3 * best_time(update, repeats=5)
 
 
-def sequence_update_time() -> float:
-    """Seconds per PI² update of a two-primitive 3-D sequence, K = 8, 100 steps each."""
+def sequence_update_ms() -> float:
+    """Milliseconds per PI² update of a two-primitive 3-D sequence, K = 8, 150 steps each."""
+    import torch
+
+    from torchdmp import DMP, PI2, DMPSequence
+
     seq = DMPSequence(
         [DMP(3, 10, start=[0.0] * 3, goal=[0.5, 0.5, 0.0]), DMP(3, 10, goal=[1.0, 0.0, 0.0])]
     )
@@ -88,58 +166,125 @@ def sequence_update_time() -> float:
         imm = torch.stack([(p.velocities**2).sum(-1) for p in out.primitives], 1)
         opt.step(imm)
 
-    return best_time(update, repeats=7)
+    return 1e3 * best_time(update, repeats=7)
 
 
 def movement_primitives_rate() -> float | None:
     """Roll-outs per second of movement_primitives' open_loop, or None if not installed."""
     try:
+        import numpy as np
         from movement_primitives.dmp import DMP as MPDMP
     except ImportError:
         return None
-    dmp = MPDMP(n_dims=7, execution_time=1.0, dt=1 / 300, n_weights_per_dim=10, int_dt=1 / 300)
-    dmp.configure(start_y=np.zeros(7), goal_y=np.ones(7))
-    dmp.set_weights(np.random.default_rng(0).normal(0.0, 10.0, 70))
+    dmp = MPDMP(
+        n_dims=N_DIMS, execution_time=1.0, dt=1 / STEPS, n_weights_per_dim=N_BASIS, int_dt=1 / STEPS
+    )
+    dmp.configure(start_y=np.zeros(N_DIMS), goal_y=np.ones(N_DIMS))
+    dmp.set_weights(np.random.default_rng(0).normal(0.0, 10.0, N_DIMS * N_BASIS))
     return 1.0 / best_time(dmp.open_loop, repeats=5)
 
 
+def measure(batches: list[int], mp_rate: float | None) -> dict:
+    rows = []
+    for k in batches:
+        r = rollout_rates(k)
+        r["K"] = k
+        r["pi2_update_ms"] = pi2_update_ms(k)
+        r["vs_naive"] = r["torchdmp"] / r["naive_loop"]
+        r["floor_share"] = r["torchdmp"] / r["copy_floor"]
+        r["allocating_floor_share"] = r["torchdmp"] / r["allocating_floor"]
+        r["vs_movement_primitives"] = None if mp_rate is None else r["torchdmp"] / mp_rate
+        rows.append(r)
+    return {"rows": rows, "sequence_update_ms": sequence_update_ms()}
+
+
+def verdicts(result: dict) -> list[str]:
+    """One line per target of issue 11 that this benchmark measures."""
+    lines = []
+    for row in result["rows"]:
+        k = row["K"]
+        if k >= 1000:
+            ok = row["floor_share"] >= TARGET_FLOOR_SHARE and row["vs_naive"] >= TARGET_NAIVE_RATIO
+            lines.append(
+                f"K = {k}: {row['floor_share']:.0%} of the copy floor (target ≥ "
+                f"{TARGET_FLOOR_SHARE:.0%}), {row['vs_naive']:.1f}x the naive loop (target ≥ "
+                f"{TARGET_NAIVE_RATIO:g}x): {'met' if ok else 'NOT met'}"
+            )
+        if k == 8:
+            ok = row["call_ms"] <= TARGET_CALL_MS_K8
+            lines.append(
+                f"K = 8: {row['call_ms']:.3f} ms per call (target ≤ {TARGET_CALL_MS_K8} ms): "
+                f"{'met' if ok else 'NOT met'}"
+            )
+        if k in TARGET_UPDATE_MS:
+            ok = row["pi2_update_ms"] <= TARGET_UPDATE_MS[k]
+            lines.append(
+                f"K = {k}: PI² update {row['pi2_update_ms']:.2f} ms (target ≤ "
+                f"{TARGET_UPDATE_MS[k]:g} ms): {'met' if ok else 'NOT met'}"
+            )
+    ms = result["sequence_update_ms"]
+    lines.append(
+        f"two-primitive 3-D sequence, K = 8: {ms:.2f} ms per PI² update (target ≤ "
+        f"{TARGET_SEQUENCE_MS:g} ms): {'met' if ms <= TARGET_SEQUENCE_MS else 'NOT met'}"
+    )
+    return lines
+
+
+def print_table(title: str, result: dict, mp_rate: float | None) -> None:
+    print(f"\n{title}")
+    header = (
+        f"{'K':>6} | {'torchdmp /s':>12} | {'naive loop /s':>13} | {'copy floor /s':>13} | "
+        f"{'alloc. floor /s':>15} | {'vs naive':>8} | {'of floor':>8} | {'of alloc.':>9} | "
+        f"{'vs m_p':>8} | {'PI² ms':>7}"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in result["rows"]:
+        mp = "n/a" if mp_rate is None else f"{r['vs_movement_primitives']:,.0f}x"
+        print(
+            f"{r['K']:>6} | {r['torchdmp']:>12,.0f} | {r['naive_loop']:>13,.0f} | "
+            f"{r['copy_floor']:>13,.0f} | {r['allocating_floor']:>15,.0f} | "
+            f"{r['vs_naive']:>7.1f}x | {r['floor_share']:>8.0%} | "
+            f"{r['allocating_floor_share']:>9.0%} | {mp:>8} | {r['pi2_update_ms']:>7.2f}"
+        )
+    for line in verdicts(result):
+        print("  " + line)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("runs/bench_rollouts.json"))
-    parser.add_argument("--batches", type=int, nargs="+", default=[8, 64, 1000, 10000])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("runs/bench_rollouts.json"), help="JSON output"
+    )
+    parser.add_argument(
+        "--batches", type=int, nargs="+", default=[8, 64, 1000, 10000], help="batch sizes K"
+    )
     args = parser.parse_args()
+    if any(k < 1 for k in args.batches):
+        parser.error(f"--batches must be integers >= 1, got {args.batches}")
+
+    import torch
+
+    from torchdmp import retain_freed_memory
 
     mp_rate = movement_primitives_rate()
-    rows = []
-    for k in args.batches:
-        rate, update = torchdmp_rollout(k)
-        rows.append(
-            {
-                "K": k,
-                "torchdmp_rollouts_per_s": rate,
-                "pi2_update_ms": update * 1e3,
-                "movement_primitives_rollouts_per_s": mp_rate,
-                "speedup": None if mp_rate is None else rate / mp_rate,
-            }
-        )
-    seq_ms = sequence_update_time() * 1e3
-
     print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
-        f"{platform.processor() or platform.machine()}"
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, "
+        f"{platform.processor() or platform.machine()}; movement_primitives: "
+        f"{'not installed' if mp_rate is None else f'{mp_rate:,.0f} roll-outs/s'}",
+        flush=True,
     )
-    print(
-        f"{'K':>6} | {'torchdmp roll-outs/s':>20} | {'PI² update (ms)':>15} | "
-        f"{'movement_primitives /s':>22} | {'ratio':>8}"
-    )
-    for r in rows:
-        mp = "n/a" if mp_rate is None else f"{mp_rate:,.0f}"
-        ratio = "n/a" if r["speedup"] is None else f"{r['speedup']:,.1f}x"
-        print(
-            f"{r['K']:>6} | {r['torchdmp_rollouts_per_s']:>20,.0f} | "
-            f"{r['pi2_update_ms']:>15.2f} | {mp:>22} | {ratio:>8}"
-        )
-    print(f"two-primitive 3-D sequence, K = 8: {seq_ms:.2f} ms per PI² update (target <= 10 ms)")
+    default = measure(args.batches, mp_rate)
+    print_table("default allocator", default, mp_rate)
+    retained = retain_freed_memory()
+    tuned = measure(args.batches, mp_rate) if retained else None
+    if tuned is not None:
+        print_table("after torchdmp.retain_freed_memory()", tuned, mp_rate)
+    else:
+        print("\ntorchdmp.retain_freed_memory() does not apply here (not glibc)")
 
     result = {
         "machine": {
@@ -147,16 +292,19 @@ def main() -> None:
             "threads": torch.get_num_threads(),
             "torch": torch.__version__,
             "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(),
         },
-        "dmp": {"n_dims": 7, "n_basis": 10, "steps": 300},
-        "rows": rows,
-        "sequence_update_ms": seq_ms,
+        "dmp": {"n_dims": N_DIMS, "n_basis": N_BASIS, "steps": STEPS, "dtype": "float32"},
+        "movement_primitives_rollouts_per_s": mp_rate,
+        "default_allocator": default,
+        "retained_freed_memory": tuned,
+        "targets": verdicts(tuned or default),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
+    tmp = args.out.with_name(args.out.name + ".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(args.out)
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
+import torchdmp.dmp
 from torchdmp import DMP
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
 
@@ -419,4 +420,46 @@ def test_a_coupling_that_declares_until_is_continued_in_closed_form() -> None:
         zero = type("Zero", (), {"until": 0.0, "__call__": lambda self, t, x, xd: x})()
         torch.testing.assert_close(
             dmp(theta=theta, coupling=zero).positions, dmp(theta=theta).positions
+        )
+
+
+@pytest.mark.parametrize("one_product_up_to", [0, 1 << 40])
+def test_both_product_layouts_give_the_recurrence(monkeypatch, one_product_up_to: int) -> None:
+    """The uncoupled roll-out in one product for all outputs (small batches) or one product
+    per output (large ones) equals the step-by-step recurrence, and Eq. 1 holds exactly."""
+    monkeypatch.setattr(torchdmp.dmp, "_ONE_PRODUCT_UP_TO", one_product_up_to)
+    gen = torch.Generator().manual_seed(11)
+    dmp = DMP(3, 8, start=[0.1, -0.2, 0.3], goal=[1.0, 0.4, -0.5], forcing_gain=156.25, dtype=F64)
+    theta = 2 * torch.randn(5, 3, 8, generator=gen, dtype=F64)
+    v0 = torch.randn(5, 3, generator=gen, dtype=F64)
+    closed = dmp(theta=theta, start_velocity=v0)
+    stepped = dmp(theta=theta, start_velocity=v0, coupling=lambda t, x, xd: torch.zeros_like(x))
+    for field in ("positions", "velocities", "accelerations", "forcing"):
+        torch.testing.assert_close(
+            getattr(closed, field), getattr(stepped, field), atol=1e-10, rtol=1e-12
+        )
+    g = dmp.goal.detach()
+    residual = (
+        dmp.tau**2 * closed.accelerations
+        - dmp.alpha * (dmp.beta * (g - closed.positions) - dmp.tau * closed.velocities)
+        - closed.forcing
+    )
+    assert float(residual.abs().max()) < 1e-9
+
+
+def test_constant_buffers_hold_no_subnormal_numbers() -> None:
+    """Subnormal tails of the responses are flushed to zero (they slowed products 100-fold)."""
+    for dtype in (torch.float32, F64):
+        dmp = DMP(7, 10, dt=1 / 300, dtype=dtype)
+        tiny = torch.finfo(dtype).tiny
+        for name, buffer in dmp.named_buffers():
+            if buffer.is_floating_point():
+                nonzero = buffer[buffer != 0].abs()
+                assert nonzero.numel() == 0 or float(nonzero.min()) >= tiny, name
+        # the float32 responses do reach below the smallest normal number before flushing
+        assert (
+            float(
+                dmp._masters["_outputs"].abs().masked_fill(dmp._masters["_outputs"] == 0, 1.0).min()
+            )
+            < torch.finfo(torch.float32).tiny
         )

@@ -205,6 +205,8 @@ def test_ordinary_kernels_keep_the_direct_formula_bit_for_bit() -> None:
             gate = phase.forcing_gate(dmp.phase, s_end)
             gate = torch.where(dmp.time < dmp.duration - 1e-9 * dmp.dt, gate, 0.0)
             expected = phase.normalised_basis(dmp.phase, w, gate)
+        # the buffers hold no subnormal numbers (flushed to 0 once, see dmp._rounded)
+        expected = torch.where(expected.abs() < torch.finfo(F64).tiny, 0.0, expected)
         assert torch.equal(dmp.basis, expected)
 
 
@@ -262,7 +264,7 @@ def test_an_allocator_failure_becomes_a_memory_error_with_the_figure(monkeypatch
     def fail(*args, **kwargs):
         raise RuntimeError("DefaultCPUAllocator: can't allocate memory: you tried to allocate 9")
 
-    monkeypatch.setattr(torchdmp.dmp, "_basis_response", fail)
+    monkeypatch.setattr(torchdmp.dmp.DMP, "_uncoupled", fail)
     with pytest.raises(InsufficientMemoryError, match=r"batch shape \(7,\).*33\.6 kB") as info:
         dmp(theta=torch.zeros(7, 2, 10))
     assert isinstance(info.value.__cause__, RuntimeError)
@@ -270,7 +272,7 @@ def test_an_allocator_failure_becomes_a_memory_error_with_the_figure(monkeypatch
     def other(*args, **kwargs):
         raise RuntimeError("something else")
 
-    monkeypatch.setattr(torchdmp.dmp, "_basis_response", other)
+    monkeypatch.setattr(torchdmp.dmp.DMP, "_uncoupled", other)
     with pytest.raises(RuntimeError, match="something else"):  # not disguised
         dmp(theta=torch.zeros(7, 2, 10))
 
@@ -305,7 +307,8 @@ def test_converting_to_float64_is_as_precise_as_building_in_float64() -> None:
     again = converted.half().float().double()
     torch.testing.assert_close(again(theta=theta).positions, a.positions, atol=1e-12, rtol=0)
     assert again.basis.dtype == F64 and again.float().basis.dtype == torch.float32
-    torch.testing.assert_close(again.float().basis, built.basis.float(), atol=0, rtol=0)
+    rounded = torchdmp.dmp._rounded(built.basis, torch.float32, None)  # subnormals flushed
+    torch.testing.assert_close(again.float().basis, rounded, atol=0, rtol=0)
 
 
 # ------------------------------------------------------------------ imitation

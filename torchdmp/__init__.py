@@ -57,7 +57,9 @@ _LAZY = {
     "SequenceRollout": "torchdmp.rollout",
     "DMPSequence": "torchdmp.sequence",
     "end_errors": "torchdmp.sequence",
+    "retain_freed_memory": "torchdmp.memory",
     "exceptions": None,
+    "memory": None,
     "pi2_updates": None,
 }
 
@@ -73,7 +75,9 @@ __all__ = [
     "__version__",
     "end_errors",
     "exceptions",
+    "memory",
     "pi2_updates",
+    "retain_freed_memory",
 ]
 
 

@@ -156,3 +156,21 @@ def is_allocation_failure(err: BaseException) -> bool:
     return isinstance(err, RuntimeError) and (
         "can't allocate memory" in text or "out of memory" in text.lower()
     )
+
+
+def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
+    """``torch.broadcast_shapes`` for a few short shapes, without its per-call overhead
+    (tens of microseconds, most of a small roll-out); raises RuntimeError like it."""
+    ndim = max((len(s) for s in shapes), default=0)
+    out = [1] * ndim
+    for shape in shapes:
+        offset = ndim - len(shape)
+        for i, size in enumerate(shape):
+            size = int(size)
+            current = out[offset + i]
+            if size != current:
+                if current == 1:
+                    out[offset + i] = size
+                elif size != 1:
+                    raise RuntimeError(f"shapes {[tuple(s) for s in shapes]} do not broadcast")
+    return torch.Size(out)

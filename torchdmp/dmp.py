@@ -46,6 +46,20 @@ def _normalised_kernels(
     return torch.where(sound[:, None], direct, shifted)
 
 
+def _rounded(master: torch.Tensor, dtype: torch.dtype, device: torch.device | None) -> torch.Tensor:
+    """A float64 constant rounded to ``dtype`` on ``device``, subnormal values set to 0.
+
+    The responses decay like e^{−ωt}; their far tails would be subnormal numbers in float32,
+    which CPUs multiply up to a hundred times slower (one GEMM of the roll-out took 7 ms
+    instead of 0.02 ms). Below the smallest normal number they cannot change any sum they
+    enter (relative 10⁻³⁸ in float32), so they are flushed to zero once, here.
+    """
+    out = master.to(dtype=dtype, device=device)
+    if out.is_floating_point():
+        out = torch.where(out.abs() < torch.finfo(dtype).tiny, 0.0, out)
+    return out
+
+
 def _basis_response(matrix: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
     """Σ_j matrix[t, j] θ[..., d, j]: (T, B), (*batch, D, B) → (*batch, T, D), one GEMM."""
     flat = theta.reshape(-1, theta.shape[-1]) @ matrix.T  # (batch·D, T)
@@ -60,6 +74,10 @@ IMITATION_MIN_RELATIVE_AMPLITUDE = 1e-3
 #: ``imitate`` treats a dimension as not moving if it stays within this fraction of the
 #: demonstration's largest |x| (at least 1) of its start.
 IMITATION_STATIONARY = 1e-9
+
+#: uncoupled roll-outs with at most this many numbers per output (N·T·D) compute their four
+#: outputs in one product; larger ones in one product per output
+_ONE_PRODUCT_UP_TO = 1 << 16
 
 #: roll-outs whose outputs need fewer bytes are not checked against the available memory
 MEMORY_CHECK_FROM = 1 << 28
@@ -259,7 +277,7 @@ class DMP(nn.Module):
         try:
             masters = self._constants(centres, widths)
             for name, value in masters.items():
-                self.register_buffer(name, value.to(**factory), persistent=False)
+                self.register_buffer(name, _rounded(value, **factory), persistent=False)
         except RuntimeError as err:
             if not _checks.is_allocation_failure(err):
                 raise
@@ -274,6 +292,12 @@ class DMP(nn.Module):
         free = masters["_free"].abs().sum(-1).amax()
         forced = masters["_forced_basis"].abs().sum(-1).amax()
         self._free_gain, self._forced_gain = float(free), float(forced)
+        # per output: max_t Σ_j<B |M_o[t, j]|, then max_t |M_o[t, j]| for x₀, g and ẋ₀
+        outputs = masters["_outputs"].abs()  # (4, T, B + 3)
+        shape_gain = outputs[..., :n_basis].sum(-1).amax(-1, keepdim=True)  # (4, 1)
+        self._output_gains = torch.cat(
+            [shape_gain, outputs[..., n_basis:].amax(-2)], dim=-1
+        ).tolist()  # (4, 4)
 
     @staticmethod
     def _factory(dtype: torch.dtype | None, device: torch.device | str | None) -> dict:
@@ -299,7 +323,7 @@ class DMP(nn.Module):
 
     def _construction_bytes(self) -> int:
         """Peak memory of :meth:`_constants`, roughly: O(T · n_basis) float64 numbers."""
-        return 8 * self.n_samples * (12 * self.n_basis + 16)
+        return 8 * self.n_samples * (20 * self.n_basis + 40)
 
     def _check_construction_memory(self) -> None:
         need = self._construction_bytes()
@@ -323,6 +347,8 @@ class DMP(nn.Module):
         basis = self._normalised_basis(time, s, centres, widths)
         # the activations PI² uses (Eq. 8, 11): zero where the forcing term is switched off
         act = torch.where((basis != 0).any(-1, keepdim=True), act, 0.0)
+        free = integrator.state_powers(self._steps, n_samples)  # (T, 2, 2)
+        forced = integrator.forced_response(self._steps, basis)  # (2, T, B)
         return {
             "time": time,
             "phase": s,
@@ -330,9 +356,35 @@ class DMP(nn.Module):
             "widths": widths,
             "activations": act,
             "basis": basis,
-            "_free": integrator.state_powers(self._steps, n_samples),  # (T, 2, 2)
-            "_forced_basis": integrator.forced_response(self._steps, basis),  # (2, T, B)
+            "_free": free,
+            "_forced_basis": forced,
+            "_outputs": self._output_matrices(free, forced, basis),  # (4, T, B + 3)
         }
+
+    def _output_matrices(
+        self, free: torch.Tensor, forced: torch.Tensor, basis: torch.Tensor
+    ) -> torch.Tensor:
+        """The four outputs of the uncoupled roll-out as linear maps of one vector, float64.
+
+        Every output is linear in a = [κ·amp·θ_d (n_basis), x₀_d, g_d, ẋ₀_d] (per dimension d),
+        so positions, velocities, accelerations and forcing are M_o a with M (4, T, B + 3):
+        y = x − g = Φ^i_00 (x₀ − g) + τ Φ^i_01 ẋ₀ + F_y a_θ, τ ẋ = v likewise with row 1 of
+        Φ^i and F_v, f = basis a_θ, and τ² ẍ = α(−β y − v) + f (Eq. 1). Built once, here, in
+        float64 and rounded once to the module's dtype, so that a float32 roll-out is one
+        float32 product per output (no float32 recombination of the responses).
+        """
+        tau, ab, a = self.tau, self.alpha * self.beta, self.alpha
+        f00, f01, f10, f11 = free[:, 0, 0], free[:, 0, 1], free[:, 1, 0], free[:, 1, 1]
+        zero = torch.zeros_like(f00)
+
+        def rows(shape: torch.Tensor, x0: torch.Tensor, g: torch.Tensor, xd0: torch.Tensor):
+            return torch.cat([shape, x0[:, None], g[:, None], xd0[:, None]], dim=-1)
+
+        y = rows(forced[0], f00, -f00, tau * f01)  # coefficients of x − g
+        v = rows(forced[1], f10, -f10, tau * f11)  # of τ ẋ
+        f = rows(basis, zero, zero, zero)
+        positions = y + rows(torch.zeros_like(basis), zero, zero + 1.0, zero)
+        return torch.stack([positions, v / tau, (-ab * y - a * v + f) / tau**2, f])
 
     def _apply(self, fn, recurse: bool = True):  # type: ignore[no-untyped-def]
         """Module conversions (``.to``, ``.double()``, ``.cuda()``, …), after which every
@@ -344,7 +396,7 @@ class DMP(nn.Module):
         for name, dtype in before.items():
             buffer = self._buffers[name]
             if buffer is not None and buffer.dtype != dtype:
-                self._buffers[name] = masters[name].to(device=buffer.device, dtype=buffer.dtype)
+                self._buffers[name] = _rounded(masters[name], buffer.dtype, buffer.device)
         return out
 
     def _normalised_basis(
@@ -426,20 +478,24 @@ class DMP(nn.Module):
         batch = self._batch_shape(theta=theta, goal=goal, start=start, start_velocity=v_start)
         n_outputs = 4 if coupling is None else 5  # positions, velocities, accelerations, f, c
         self._check_rollout_memory(batch, n_outputs)
-        bound = self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
         try:
-            forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
             if coupling is None:
-                y, v = self._closed_form(theta, goal, start, v_start)
+                positions, velocities, accelerations, forcing = self._uncoupled(
+                    theta, goal, start, v_start, batch
+                )
                 c = None
-                u = forcing
             else:
+                self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
+                forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
                 y, v, c = self._stepwise(theta, goal, start, v_start, forcing, coupling)
-                u = forcing + c
-            tau = self.tau
-            positions = goal[..., None, :] + y
-            velocities = v / tau
-            accelerations = (self.alpha * (-self.beta * y - v) + u) / tau**2
+                tau = self.tau
+                positions = goal[..., None, :] + y
+                velocities = v / tau
+                accelerations = (self.alpha * (-self.beta * y - v) + forcing + c) / tau**2
+                # the inputs alone do not bound a roll-out that a coupling term acted on
+                self._check_overflow(
+                    positions, velocities, accelerations, forcing, theta, goal, start
+                )
         except RuntimeError as err:
             if not _checks.is_allocation_failure(err):
                 raise
@@ -447,9 +503,6 @@ class DMP(nn.Module):
                 f"out of memory in a roll-out of batch shape {tuple(batch)}: "
                 f"{self._rollout_memory_text(batch, n_outputs)}; roll out in smaller batches"
             ) from err
-        if coupling is not None or bound > torch.finfo(positions.dtype).max / 16:
-            # the inputs alone do not rule out an overflow (or a coupling term acted)
-            self._check_overflow(positions, velocities, accelerations, forcing, theta, goal, start)
         return Rollout(
             time=self.time,
             positions=positions,
@@ -462,6 +515,85 @@ class DMP(nn.Module):
             coupling=c,
         )
 
+    def _uncoupled(
+        self,
+        theta: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        v_start: torch.Tensor,
+        batch: torch.Size,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Positions, velocities, accelerations and forcing of the uncoupled roll-out.
+
+        All four are linear in a = [κ·amp·θ, x₀, g, ẋ₀] (see :meth:`_output_matrices`): one
+        (T, B + 3) @ (B + 3, N·D) product per output, N the number of roll-outs, written
+        time-major. The outputs are (*batch, T, D) views of that (T, *batch, D) storage (not
+        contiguous for a batch: call ``.contiguous()`` where a contiguous tensor is needed).
+        """
+        d, b = self.n_dims, self.n_basis
+        amp = self._amplitude(goal, start)
+        scale = self.forcing_gain if amp is None else self.forcing_gain * amp[..., None]
+        full = (*batch, d)
+        parts = (
+            (theta * scale).expand(*full, b),  # (*batch, D, B)
+            start.expand(full)[..., None],
+            goal.expand(full)[..., None],
+            v_start.expand(full)[..., None],
+        )
+        a = torch.cat(parts, dim=-1)  # (*batch, D, B + 3)
+        check_outputs = self._check_uncoupled_inputs(a, theta, goal, start, v_start)
+        flat = a.reshape(-1, b + 3).T  # (B + 3, N·D)
+        n = self.n_samples
+        if flat.shape[1] * n <= _ONE_PRODUCT_UP_TO:
+            # small batches: one product for all four outputs (fewer calls)
+            stacked = torch.mm(self._outputs.view(4 * n, b + 3), flat).view(4, n, *full)
+            outs = list(stacked.movedim(1, -2).unbind(0))
+        else:
+            # one allocation per output: each can be reused by the allocator on its own
+            outs = [torch.mm(m, flat).view(n, *full).movedim(0, -2) for m in self._outputs]
+        positions, velocities, accelerations, forcing = outs  # (*batch, T, D) each
+        if check_outputs:
+            self._check_overflow(positions, velocities, accelerations, forcing, theta, goal, start)
+        return positions, velocities, accelerations, forcing
+
+    def _check_uncoupled_inputs(
+        self,
+        a: torch.Tensor,
+        theta: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        v_start: torch.Tensor,
+    ) -> bool:
+        """NaN, inf and overflow check of the uncoupled roll-out from its inputs alone.
+
+        One reduction over a = [κ·amp·θ, x₀, g, ẋ₀] (*batch, D, B + 3) and one host sync:
+        |output_o| ≤ Σ_j max_t |M_o[t, j]| max|a_j|, which bounds every partial sum of the
+        products too. Only when that bound comes near the dtype's largest number are the
+        outputs themselves checked (True is returned); they are never scanned otherwise.
+        """
+        if a.numel() == 0:
+            return False
+        b = self.n_basis
+        peaks = a.detach().abs().amax(dim=tuple(range(a.dim() - 1))).tolist()  # (B + 3,)
+        shape_peak, (x0_peak, goal_peak, v_peak) = max(peaks[:b]), peaks[b:]
+        largest = torch.finfo(a.dtype).max
+        if not all(map(math.isfinite, (shape_peak, x0_peak, goal_peak, v_peak))):
+            # names the argument with NaN or inf, or reports that finite inputs overflow
+            self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
+            amp = float((goal - start).detach().abs().max())
+            raise NonFiniteError(
+                f"the roll-out overflows {a.dtype}: theta (|θ| up to "
+                f"{float(theta.detach().abs().max()):.3g}), goal and start (|g − x₀| up to "
+                f"{amp:.3g}) are finite, but forcing_gain · (g − x₀) · θ exceeds the largest "
+                f"{a.dtype} ({largest:.3g}) (forcing_gain = {self.forcing_gain:.4g}); use "
+                "smaller theta or goal, or dtype=torch.float64"
+            )
+        bound = max(
+            gain[0] * shape_peak + gain[1] * x0_peak + gain[2] * goal_peak + gain[3] * v_peak
+            for gain in self._output_gains
+        )
+        return bound > largest / 16
+
     def _batch_shape(self, **args: torch.Tensor) -> torch.Size:
         """The broadcast batch shape of the roll-out's arguments, or an error naming them."""
         shapes = {
@@ -469,7 +601,7 @@ class DMP(nn.Module):
             for name, t in args.items()
         }
         try:
-            return torch.broadcast_shapes(*shapes.values())
+            return _checks.broadcast_shapes(*shapes.values())
         except RuntimeError:
             listed = ", ".join(f"{name} {shape}" for name, shape in shapes.items())
             raise InvalidArgumentError(

@@ -21,6 +21,11 @@ class Rollout:
         basis: (T, n_basis) w_j s / Σ_k w_k: Eq. 2 without the amplitude (g − x₀).
         forcing: (*batch, T, n_dims) g_tᵀθ, the forcing term of Eq. 1.
         coupling: (*batch, T, n_dims) the coupling term (Eq. 24) that was added, or None.
+
+    The batched fields of an uncoupled roll-out are views of time-major storage
+    (T, *batch, n_dims), the layout its products write fastest: they are not contiguous for
+    a batch (``.reshape`` works, ``.view`` over the batch and time dimensions does not; call
+    ``.contiguous()`` where a contiguous tensor is needed).
     """
 
     time: torch.Tensor
