@@ -161,7 +161,7 @@ def is_allocation_failure(err: BaseException) -> bool:
 def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
     """``torch.broadcast_shapes`` for a few short shapes, without its per-call overhead
     (tens of microseconds, most of a small roll-out); raises RuntimeError like it."""
-    ndim = max((len(s) for s in shapes), default=0)
+    ndim = max([0, *(len(s) for s in shapes)])
     out = [1] * ndim
     for shape in shapes:
         offset = ndim - len(shape)
@@ -174,3 +174,14 @@ def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
                 elif size != 1:
                     raise RuntimeError(f"shapes {[tuple(s) for s in shapes]} do not broadcast")
     return torch.Size(out)
+
+
+def data_checks_apply(*tensors: torch.Tensor) -> bool:
+    """False while ``torch.compile`` traces or a ``torch.func`` transform (vmap, grad,
+    jacrev, jacfwd) wraps one of ``tensors``: there the values are not available to Python
+    control flow, so checks that read them (NaN, inf, overflow) are skipped; checks of
+    shapes, dtypes and devices still apply."""
+    if torch.compiler.is_compiling():
+        return False
+    wrapped = torch._C._functorch.is_functorch_wrapped_tensor
+    return not any(wrapped(t) for t in tensors)

@@ -477,7 +477,8 @@ class DMP(nn.Module):
         )
         batch = self._batch_shape(theta=theta, goal=goal, start=start, start_velocity=v_start)
         n_outputs = 4 if coupling is None else 5  # positions, velocities, accelerations, f, c
-        self._check_rollout_memory(batch, n_outputs)
+        if not torch.compiler.is_compiling():
+            self._check_rollout_memory(batch, n_outputs)
         try:
             if coupling is None:
                 positions, velocities, accelerations, forcing = self._uncoupled(
@@ -541,7 +542,9 @@ class DMP(nn.Module):
             v_start.expand(full)[..., None],
         )
         a = torch.cat(parts, dim=-1)  # (*batch, D, B + 3)
-        check_outputs = self._check_uncoupled_inputs(a, theta, goal, start, v_start)
+        check_outputs = _checks.data_checks_apply(a) and self._check_uncoupled_inputs(
+            a, theta, goal, start, v_start
+        )
         flat = a.reshape(-1, b + 3).T  # (B + 3, N·D)
         n = self.n_samples
         if flat.shape[1] * n <= _ONE_PRODUCT_UP_TO:
