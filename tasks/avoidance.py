@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 
@@ -134,3 +135,137 @@ def avoidance_acceleration(
     strength = torch.where(d < field.reach, field.gain * (field.reach - d), 0.0)
     acc = strength[..., None] * direction  # (*batch, 3)
     return torch.cat([acc[..., :2], acc[..., 2:] / field.z_divisor], dim=-1)
+
+
+class FusedAvoidance:
+    """Eq. 24's field for all boxes at once in numpy: :func:`avoidance_acceleration` of
+    :func:`cylinder_box_vectors`, bit for bit, in about a fifth of the operations.
+
+    Fusing: per axis, the separation of the cylinder's extent [a_lo, a_hi] (a point in x and
+    y, [z_low, z_high] in z) from a box [lo, hi] is max(a_lo − hi, 0) + min(a_hi − lo, 0):
+    exactly the horizontal vector and the vertical gap of :func:`cylinder_box_vectors` in one
+    pass over (*batch, B, 3); the unit direction is needed for the closest box only. Norms are
+    taken with torch (on views of the arrays), whose reduction rounds differently from a
+    plain sum of squares, so that the result equals the torch formula exactly. Where the
+    closest box touches or overlaps the cylinder (|p| = 0), the direction comes from the case
+    analysis of :func:`cylinder_box_vectors` and :func:`_exit_direction`, evaluated for those
+    roll-outs and boxes only.
+
+    Args:
+        centres, half_sizes: (B, 3) axis-aligned boxes.
+        radius: cylinder radius.
+        exempt_top: (B,) boxes whose top face is not avoided while the cylinder is above it.
+        field: the field's constants.
+        tolerance: as in :func:`cylinder_box_vectors`.
+    """
+
+    def __init__(
+        self,
+        centres: torch.Tensor,
+        half_sizes: torch.Tensor,
+        radius: float,
+        exempt_top: torch.Tensor,
+        field: AvoidanceField = AvoidanceField(),
+        tolerance: float = 1e-6,
+    ) -> None:
+        lo, hi = centres - half_sizes, centres + half_sizes  # (B, 3), as the torch formula
+        self.lo, self.hi = lo.detach().cpu().numpy(), hi.detach().cpu().numpy()
+        self.above_from = (hi[:, 2] - tolerance).detach().cpu().numpy()  # (B,)
+        self.below_to = (lo[:, 2] + tolerance).detach().cpu().numpy().tolist()
+        self.exempt = exempt_top.detach().cpu().numpy().astype(bool)
+        self.radius = float(radius)
+        self.field = field
+
+    def __call__(self, low: np.ndarray, z_high: np.ndarray) -> np.ndarray:
+        """(*batch, 3) avoidance acceleration.
+
+        Args:
+            low: (*batch, 3) the cylinder's axis (x, y) and bottom height z_low.
+            z_high: (*batch,) height of its top face.
+        """
+        shape = low.shape[:-1]
+        low = low.reshape(-1, 3)
+        n = low.shape[0]
+        high = low.copy()
+        high[:, 2] = z_high.reshape(-1)
+        sep = np.maximum(low[:, None] - self.hi, 0.0)  # (n, B, 3)
+        sep += np.minimum(high[:, None] - self.lo, 0.0)
+        horizontal = sep[:, :, :2].copy()
+        dist = _norm(horizontal)[:, :, None]  # (n, B, 1)
+        gap = np.maximum(dist - self.radius, 0.0)
+        h_dir = horizontal / np.maximum(dist, 1e-12)
+        h_dir[~(dist[:, :, 0] > 0)] = 0.0  # where(dist > 0, …, 0)
+        p = sep  # overwritten in place: x, y become the gap vector, z stays the vertical gap
+        np.multiply(gap, h_dir, out=p[:, :, :2])
+        norm = _norm(p)  # (n, B)
+        above = low[:, 2:] >= self.above_from  # (n, B)
+        dists = norm.copy()
+        dists[above & self.exempt] = np.inf
+        rows = np.arange(n)
+        closest = dists.argmin(axis=-1)  # (n,)
+        p_norm = norm[rows, closest]
+        d = dists[rows, closest]
+        direction = p[rows, closest] / np.maximum(p_norm, 1e-12)[:, None]  # (n, 3)
+        touching = p_norm == 0
+        if touching.any():  # rare: the direction of a contact or an overlap
+            box = closest[touching]
+            pick = (rows[touching], box)
+            direction[touching] = self._contact_direction(
+                low[touching], high[touching, 2], box, dist[..., 0][pick], h_dir[pick]
+            )
+        f = self.field
+        strength = f.gain * (f.reach - d)
+        strength[~(d < f.reach)] = 0.0  # where(d < reach, …, 0)
+        acc = strength[:, None] * direction
+        acc[:, 2] /= f.z_divisor
+        return acc.reshape(*shape, 3)
+
+    def _contact_direction(
+        self,
+        low: np.ndarray,
+        z_high: np.ndarray,
+        box: np.ndarray,
+        dist: np.ndarray,
+        h_dir: np.ndarray,
+    ) -> np.ndarray:
+        """(n, 3) the normal of :func:`cylinder_box_vectors` where |p| = 0, for n cylinders
+        (``low`` (n, 3), ``z_high`` (n,)) and one box each (``box`` (n,) indices), given
+        their horizontal distance (n,) and direction (n, 2). In Python floats, row by row (n
+        is 1 or 2 in practice): the same IEEE operations as the torch formula."""
+        r, above_from = self.radius, self.above_from.tolist()
+        out = []
+        for (x, y, z_low), z_hi, j, dist_j, (hx, hy) in zip(
+            low.tolist(), z_high.tolist(), box.tolist(), dist.tolist(), h_dir.tolist(), strict=True
+        ):
+            (lo_x, lo_y, lo_z), (hi_x, hi_y, hi_z) = self.lo[j].tolist(), self.hi[j].tolist()
+            if z_low >= above_from[j]:
+                out.append((0.0, 0.0, 1.0))  # sign · (0, 0, 1), as the torch formula forms it
+            elif z_hi <= self.below_to[j]:
+                out.append((-0.0, -0.0, -1.0))
+            elif not dist_j < r:
+                out.append((hx, hy, 0.0))
+            else:  # overlapping: out of the box the shortest way (_exit_direction)
+                if dist_j > 0:  # the axis outside the footprint: only the rim overlaps
+                    h_depth, h_exit = r - dist_j, (hx, hy)
+                else:
+                    sides = [hi_x - x + r, x - lo_x + r, hi_y - y + r, y - lo_y + r]
+                    side = min(range(4), key=sides.__getitem__)  # the first minimum
+                    h_depth, h_exit = sides[side], _SIDE_DIRECTIONS[side]
+                depths = [hi_z - z_low, z_hi - lo_z, h_depth]
+                choice = min(range(3), key=depths.__getitem__)
+                if choice == 0:
+                    out.append((0.0, 0.0, 1.0))
+                elif choice == 1:
+                    out.append((-0.0, -0.0, -1.0))
+                else:
+                    out.append((*h_exit, 0.0))
+        return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+#: the horizontal exits through a box's side faces +x, -x, +y, -y (as in _exit_direction)
+_SIDE_DIRECTIONS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+
+
+def _norm(a: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis, rounded as torch rounds it."""
+    return torch.linalg.vector_norm(torch.from_numpy(a), dim=-1).numpy()

@@ -30,11 +30,17 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
-from torchdmp.tasks.avoidance import AvoidanceField, avoidance_acceleration, cylinder_box_vectors
+from torchdmp.tasks.avoidance import (
+    AvoidanceField,
+    FusedAvoidance,
+    avoidance_acceleration,
+    cylinder_box_vectors,
+)
 from torchdmp.tasks.runner import ConfigMixin, check_primitive_ending
 
 Direction = Literal["up", "down"]
@@ -224,34 +230,73 @@ def avoidance_coupling(
     grasp_offset: torch.Tensor,
     field: AvoidanceField,
     until: float = math.inf,
-):
+) -> AvoidanceCoupling:
     """Coupling term of Eq. 24 for DMP 2: the held cylinder's bottom is ``grasp_offset`` (K,)
     below the grasp site (its axis passes through the grasp site). Zero from ``until``
     seconds into the primitive on (the release: the object is no longer carried)."""
+    return AvoidanceCoupling(geometry, grasp_offset, field, until)
 
-    boxes: dict = {}  # (dtype, device) -> shelves on it, converted once per roll-out
 
-    def coupling(t: float, x: torch.Tensor, xd: torch.Tensor) -> torch.Tensor:
-        if t >= until - 1e-9:
+class AvoidanceCoupling:
+    """Eq. 24 as a DMP coupling term c(t, x, ẋ) → (*batch, 7) (see :func:`avoidance_coupling`).
+
+    Calling it evaluates the torch formula (:func:`~torchdmp.tasks.avoidance.cylinder_box_vectors`
+    and :func:`~torchdmp.tasks.avoidance.avoidance_acceleration`); :meth:`numpy`, which the
+    DMP's roll-out uses where no gradient flows, gives the same numbers bit for bit with the
+    fused field (:class:`~torchdmp.tasks.avoidance.FusedAvoidance`). ``until``: zero from then
+    on (see :data:`torchdmp.dmp.Coupling`).
+    """
+
+    def __init__(
+        self,
+        geometry: SceneGeometry,
+        grasp_offset: torch.Tensor,
+        field: AvoidanceField,
+        until: float = math.inf,
+    ) -> None:
+        self.geometry = geometry
+        self.grasp_offset = torch.as_tensor(grasp_offset)
+        self.field = field
+        self.until = until
+        self._boxes: dict = {}  # (dtype, device) -> shelves on it, converted once
+        self._fused: FusedAvoidance | None = None
+        self._offset_np: np.ndarray | None = None
+
+    def __call__(self, t: float, x: torch.Tensor, xd: torch.Tensor) -> torch.Tensor:
+        if t >= self.until - 1e-9:
             return torch.zeros_like(x)
+        geometry = self.geometry
         key = (x.dtype, x.device)
-        if key not in boxes:
-            boxes[key] = (
+        if key not in self._boxes:
+            self._boxes[key] = (
                 geometry.centres.to(x),
                 geometry.half_sizes.to(x),
                 geometry.exempt.to(x.device),
             )
-        centres, half_sizes, exempt = boxes[key]
+        centres, half_sizes, exempt = self._boxes[key]
         pos = x[..., :3]
-        z_low = pos[..., 2] - grasp_offset
+        z_low = pos[..., 2] - self.grasp_offset
         sep = cylinder_box_vectors(
             pos[..., :2], z_low, z_low + geometry.height, geometry.radius, centres, half_sizes
         )
-        acc = avoidance_acceleration(sep, exempt, field)  # (*batch, 3)
+        acc = avoidance_acceleration(sep, exempt, self.field)  # (*batch, 3)
         return torch.cat([acc, torch.zeros_like(x[..., 3:])], dim=-1)
 
-    coupling.until = until  # type: ignore[attr-defined]  # zero from then on: see Coupling
-    return coupling
+    def numpy(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` on numpy arrays (float64: fused; else via the torch formula)."""
+        if x.dtype != np.float64:
+            return self(t, torch.from_numpy(x), torch.from_numpy(xd)).numpy()
+        out = np.zeros(x.shape)
+        if t >= self.until - 1e-9:
+            return out
+        if self._fused is None:
+            g = self.geometry
+            self._fused = FusedAvoidance(g.centres, g.half_sizes, g.radius, g.exempt, self.field)
+            self._offset_np = self.grasp_offset.detach().cpu().numpy().astype(np.float64)
+        low = x[..., :3].copy()
+        low[..., 2] -= self._offset_np
+        out[..., :3] = self._fused(low, low[..., 2] + self.geometry.height)
+        return out
 
 
 def demonstration(config: PickAndPlaceConfig, geometry: SceneGeometry):

@@ -604,34 +604,71 @@ class DMP(nn.Module):
         forcing: torch.Tensor,
         coupling: Coupling,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The coupled roll-out: (y, v, c), each (*batch, T, n_dims).
+
+        The coupled steps run in numpy where no gradient can flow and every tensor is on the
+        CPU (:mod:`torchdmp._stepping`: the same operations, bit for bit, at a fraction of
+        the per-step overhead; a coupling term may offer a numpy implementation as
+        ``coupling.numpy``), else in torch. The coupling's finiteness is checked once, after
+        the loop; a NaN or inf is reported with the first time at which it occurred.
+        """
+        import numpy as np
+
+        from torchdmp import _stepping
+
         st = self._steps
         phi = st.phi.tolist()
         g0, g1, gc = st.g0.tolist(), st.g1.tolist(), st.gc.tolist()
         batch = torch.broadcast_shapes(forcing.shape[:-2], v_start.shape[:-1])
         y = (start - goal).expand(*batch, self.n_dims)
         v = (self.tau * v_start).expand(*batch, self.n_dims)
-        ys, vs, cs = [], [], []
         times = self.time.tolist()
         # a coupling term that declares ``until`` is zero from then on: step only up to there
         until = float(getattr(coupling, "until", math.inf))
         n_coupled = sum(1 for t in times if t < until - 1e-9 * self.dt)
-        for i in range(n_coupled):
-            x = goal + y
-            c = coupling(times[i], x, v / self.tau)
-            c = self._coupling_value(c, batch, forcing, times[i])
-            if not bool(torch.isfinite(c).all()):
-                raise NonFiniteError(f"coupling returned NaN or inf at t = {times[i]:.4g}")
-            ys.append(y)
-            vs.append(v)
-            cs.append(c)
-            if i + 1 < self.n_samples:
-                f_now, f_next = forcing[..., i, :], forcing[..., i + 1, :]
-                y, v = (
-                    phi[0][0] * y + phi[0][1] * v + g0[0] * f_now + g1[0] * f_next + gc[0] * c,
-                    phi[1][0] * y + phi[1][1] * v + g0[1] * f_now + g1[1] * f_next + gc[1] * c,
-                )
+        y_c = v_c = c_c = None  # (*batch, n_coupled, D) of the coupled steps
+        if n_coupled and _stepping.numpy_loop_applies(
+            coupling, theta, goal, start, v_start, forcing
+        ):
+
+            def check(c: object, t: float) -> torch.Tensor:
+                return self._coupling_value(c, batch, forcing, t)
+
+            ys_np, vs_np, cs_np, state = _stepping.coupled_steps(
+                coupling, check, times, n_coupled, self.n_samples, self.tau, phi, g0, g1, gc,
+                y, v, goal, forcing,
+            )  # fmt: skip
+            bad = _stepping.first_non_finite(cs_np)
+            if bad is not None:
+                raise NonFiniteError(f"coupling returned NaN or inf at t = {times[bad]:.4g}")
+            y_c, v_c, c_c = (
+                torch.from_numpy(np.ascontiguousarray(np.moveaxis(a, 0, -2)))
+                for a in (ys_np, vs_np, cs_np)
+            )
+            y, v = torch.from_numpy(state[0]), torch.from_numpy(state[1])
+        elif n_coupled:
+            ys, vs, cs = [], [], []
+            for i in range(n_coupled):
+                x = goal + y
+                c = coupling(times[i], x, v / self.tau)
+                c = self._coupling_value(c, batch, forcing, times[i])
+                ys.append(y)
+                vs.append(v)
+                cs.append(c)
+                if i + 1 < self.n_samples:
+                    f_now, f_next = forcing[..., i, :], forcing[..., i + 1, :]
+                    y, v = (
+                        phi[0][0] * y + phi[0][1] * v + g0[0] * f_now + g1[0] * f_next + gc[0] * c,
+                        phi[1][0] * y + phi[1][1] * v + g0[1] * f_now + g1[1] * f_next + gc[1] * c,
+                    )
+            c_c = torch.stack(cs, -2)
+            finite = torch.isfinite(c_c.detach().movedim(-2, 0).reshape(n_coupled, -1)).all(1)
+            if not bool(finite.all()):  # one host sync for the whole loop
+                bad = int(torch.argmin(finite.to(torch.uint8)))
+                raise NonFiniteError(f"coupling returned NaN or inf at t = {times[bad]:.4g}")
+            y_c, v_c = torch.stack(ys, -2), torch.stack(vs, -2)
         if n_coupled == self.n_samples:
-            return torch.stack(ys, -2), torch.stack(vs, -2), torch.stack(cs, -2)
+            return y_c, v_c, c_c
         # the rest is uncoupled and linear: the closed form plus the free response of the
         # state difference the coupling made, z_i = z̄_i + Φ^{i−m} (z_m − z̄_m) for i ≥ m
         y_bar, v_bar = self._closed_form(theta, goal, start, v_start)  # (*batch, T, D)
@@ -645,12 +682,12 @@ class DMP(nn.Module):
             v_bar[..., m:, :] + free[:, 1, 0] * dy[..., None, :] + free[:, 1, 1] * dv[..., None, :]
         )
         zeros = torch.zeros_like(tail_y)
-        if not ys:
+        if y_c is None:
             return tail_y, tail_v, zeros
         return (
-            torch.cat([torch.stack(ys, -2), tail_y], -2),
-            torch.cat([torch.stack(vs, -2), tail_v], -2),
-            torch.cat([torch.stack(cs, -2), zeros], -2),
+            torch.cat([y_c, tail_y], -2),
+            torch.cat([v_c, tail_v], -2),
+            torch.cat([c_c, zeros], -2),
         )
 
     def _coupling_value(

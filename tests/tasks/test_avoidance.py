@@ -5,7 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchdmp.tasks.avoidance import AvoidanceField, avoidance_acceleration, cylinder_box_vectors
+from torchdmp.tasks.avoidance import (
+    AvoidanceField,
+    FusedAvoidance,
+    avoidance_acceleration,
+    cylinder_box_vectors,
+)
 
 F64 = torch.float64
 # two shelves: front edge at y = 0.6, tops at z = 0.51 and 0.91, 2 cm thick
@@ -107,3 +112,35 @@ def test_an_object_sunk_into_a_shelf_is_pushed_out_the_shortest_way() -> None:
     acc, sep = accel(0.0, 0.58, 0.35, boxes=slice(0, 1))
     assert sep.p.norm().item() == 0.0
     torch.testing.assert_close(acc, torch.tensor([0.0, -30 * 0.15, 0.0], dtype=F64))
+
+
+def _torch_field(low: torch.Tensor, centres, halves, exempt) -> torch.Tensor:
+    sep = cylinder_box_vectors(low[:, :2], low[:, 2], low[:, 2] + H, R, centres, halves)
+    return avoidance_acceleration(sep, exempt)
+
+
+@pytest.mark.parametrize("exempt", [(False, False), (True, False), (True, True)])
+def test_fused_field_equals_the_per_box_formula_bit_for_bit(exempt) -> None:
+    """FusedAvoidance against the torch formula on random poses around and inside both shelves,
+    including poses touching a face (|p| = 0) and sunk into a shelf."""
+    gen = torch.Generator().manual_seed(0)
+    n = 4000
+    low = torch.rand(n, 3, generator=gen, dtype=F64) * torch.tensor([1.2, 0.7, 1.0]) - torch.tensor(
+        [0.6, -0.35, 0.1]
+    )
+    # snap some onto faces and edges: resting on a top, hanging under a bottom, at a front face
+    low[::7, 2] = 0.51
+    low[1::7, 2] = 0.89 - H
+    low[2::7, 1] = 0.6 - R
+    low[3::7, 2] = 0.505  # sunk 5 mm into shelf 1
+    exempt_t = torch.tensor(exempt)
+    expected = _torch_field(low, CENTRES, HALVES, exempt_t)
+    fused = FusedAvoidance(CENTRES, HALVES, R, exempt_t)
+    got = torch.from_numpy(fused(low.numpy(), (low[:, 2] + H).numpy()))
+    assert (got == expected).all()
+    assert (expected != 0).any(-1).float().mean() > 0.3  # the field acts on many poses
+    # batched leading dimensions and a single pose
+    got2 = fused(low.numpy().reshape(40, 100, 3), (low[:, 2] + H).numpy().reshape(40, 100))
+    assert (torch.from_numpy(got2).reshape(n, 3) == expected).all()
+    one = fused(low[3].numpy(), (low[3, 2] + H).numpy())
+    assert one.shape == (3,) and (torch.from_numpy(one) == expected[3]).all()

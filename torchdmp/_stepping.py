@@ -1,0 +1,137 @@
+"""The coupled, stepwise part of a DMP roll-out in numpy (see :meth:`torchdmp.DMP._stepwise`).
+
+A coupling term c(t, x, ẋ) depends on the state, so a coupled roll-out is a sequential loop
+over time steps. In torch each step costs dozens of tiny tensor operations (a few µs each,
+most of it dispatch overhead); for the small CPU batches of a learning task (K ≈ 5–10) numpy
+does the same arithmetic an order of magnitude faster. This loop performs, element for
+element, the same floating-point operations in the same order as the torch loop, so it gives
+the same numbers bit for bit (``tests/test_dmp_stepping.py``).
+
+It is used only where no gradient can flow (see :func:`numpy_loop_applies`). A coupling term
+may offer a numpy implementation as an attribute ``numpy(t, x, xd) -> np.ndarray`` (numpy
+arrays of the roll-out's dtype in and out, same shapes as the torch call); it then must equal
+the torch call and hold no parameters that need gradients. Without one, the torch coupling is
+called on tensors sharing the arrays' memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+#: dtypes numpy computes exactly as torch does
+NUMPY_DTYPES = (torch.float32, torch.float64)
+#: False forces the torch loop (for benchmarks and the tests that compare both loops)
+ENABLED = True
+
+
+def numpy_loop_applies(coupling: Callable[..., Any], *tensors: torch.Tensor) -> bool:
+    """Whether the coupled loop may run in numpy: every tensor on the CPU in float32 or
+    float64, and no gradient to propagate (autograd off, or on with no input requiring a
+    gradient and a coupling term with a numpy implementation, which holds no parameters)."""
+    if not ENABLED:
+        return False
+    for t in tensors:
+        if t.device.type != "cpu" or t.dtype not in NUMPY_DTYPES:
+            return False
+    if torch.is_grad_enabled():
+        if any(t.requires_grad for t in tensors):
+            return False
+        if not callable(getattr(coupling, "numpy", None)):
+            return False
+    return True
+
+
+def coupled_steps(
+    coupling: Callable[..., Any],
+    check: Callable[[object, float], torch.Tensor],
+    times: list[float],
+    n_steps: int,
+    n_samples: int,
+    tau: float,
+    phi: list[list[float]],
+    g0: list[float],
+    g1: list[float],
+    gc: list[float],
+    y0: torch.Tensor,
+    v0: torch.Tensor,
+    goal: torch.Tensor,
+    forcing: torch.Tensor,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Step the coupled system ``n_steps`` times in numpy.
+
+    Args:
+        coupling: c(t, x, xd), torch (and optionally ``coupling.numpy``).
+        check: validates a torch coupling value at time t and expands it to (*batch, D)
+            (:meth:`~torchdmp.DMP._coupling_value`).
+        times: the sample times; n_steps ≤ n_samples of them are stepped.
+        tau, phi, g0, g1, gc: temporal scaling and one step's matrices (Φ, Γ₀, Γ₁, Γ_c).
+        y0, v0: (*batch, D) initial state y = x − g, v = τ ẋ.
+        goal: broadcastable to (*batch, D).
+        forcing: (*batch', T, D) forcing term on the time grid.
+
+    Returns:
+        ``(y, v, c, state)``: (n_steps, *batch, D) states and coupling values at the stepped
+        samples, and the (2, *batch, D) state (y, v) at sample ``n_steps`` (meaningful only
+        when n_steps < n_samples). The coupling values are not checked for finiteness here.
+    """
+    batch = y0.shape
+    dtype = torch.empty((), dtype=y0.dtype).numpy().dtype
+    col = (2,) + (1,) * len(batch)  # broadcasts a (2,) coefficient over (2, *batch, D)
+    p_y = np.array([phi[0][0], phi[1][0]], dtype=dtype).reshape(col)
+    p_v = np.array([phi[0][1], phi[1][1]], dtype=dtype).reshape(col)
+    k_c = np.array(gc, dtype=dtype).reshape(col)
+    # the forcing's contributions Γ₀ f_i and Γ₁ f_{i+1} of every step, precomputed (the same
+    # products the torch loop forms step by step)
+    fo = forcing.detach()
+    fo = fo.reshape((1,) * (len(batch) + 1 - fo.dim()) + tuple(fo.shape))  # batch rank as y0's
+    f = np.moveaxis(fo.numpy(), -2, 0)  # (T, *batch', D)
+    n_next = min(n_steps, n_samples - 1)
+    f_now = np.array(g0, dtype=dtype).reshape((1, *col)) * f[:n_next, None]
+    f_next = np.array(g1, dtype=dtype).reshape((1, *col)) * f[1 : n_next + 1, None]
+    goal_np = goal.detach().numpy()
+    z = np.empty((n_steps + 1, 2, *batch), dtype=dtype)  # z[i] = (y_i, v_i)
+    z[0, 0], z[0, 1] = y0.detach().numpy(), v0.detach().numpy()
+    cs = np.empty((n_steps, *batch), dtype=dtype)
+    fast = getattr(coupling, "numpy", None)
+    fast = fast if callable(fast) else None
+    tmp = np.empty((2, *batch), dtype=dtype)
+    with np.errstate(all="ignore"):  # non-finite values are reported once, at the end
+        for i in range(n_steps):
+            y, v = z[i, 0], z[i, 1]
+            x = goal_np + y
+            xd = v / tau
+            if fast is not None:
+                c = fast(times[i], x, xd)
+                if not (isinstance(c, np.ndarray) and c.shape == batch and c.dtype == dtype):
+                    c = check(_as_tensor(c), times[i]).numpy()
+            else:
+                c = check(coupling(times[i], torch.from_numpy(x), torch.from_numpy(xd)), times[i])
+                c = c.detach().numpy()
+            cs[i] = c
+            if i < n_next:
+                nxt = z[i + 1]
+                np.multiply(p_y, y, out=nxt)
+                np.multiply(p_v, v, out=tmp)
+                nxt += tmp
+                nxt += f_now[i]
+                nxt += f_next[i]
+                np.multiply(k_c, cs[i], out=tmp)
+                nxt += tmp
+    return z[:n_steps, 0], z[:n_steps, 1], cs, z[n_steps]
+
+
+def _as_tensor(c: object) -> object:
+    """A numpy coupling value as a tensor for the shape/dtype check (anything else as is)."""
+    return torch.from_numpy(np.asarray(c)) if isinstance(c, np.ndarray | np.generic) else c
+
+
+def first_non_finite(values: np.ndarray) -> int | None:
+    """Index along the first axis of the first entry holding NaN or inf, or None."""
+    finite = np.isfinite(values.reshape(values.shape[0], -1)).all(axis=1)
+    if finite.all():
+        return None
+    return int(np.argmin(finite))
