@@ -229,25 +229,31 @@ class MujocoExecutor:
     def feedforward_torques(
         self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, hand: np.ndarray
     ) -> np.ndarray:
-        """Inverse-dynamics torques (K, T, 7) along the reference (contacts and limits off)."""
+        """Inverse-dynamics torques (K, T, 7) along the reference (contacts and limits off).
+
+        One ``mj_inverse`` per sample on whole-vector states (the object at ``qpos0``, every
+        other velocity and acceleration zero), set by three slice assignments per sample."""
         m, d = self._id_model, self._id_data
         k, n, _ = q.shape
-        tau = np.zeros((k, n, 7))
-        hand_vals = self._hand_joint_values(hand)
-        hand_adr = np.array(list(hand_vals))
-        hand_q = np.stack([hand_vals[a] for a in hand_adr], axis=-1)  # (K, T, 8)
-        d.qpos[:] = m.qpos0
-        d.qvel[:] = 0.0
-        d.qacc[:] = 0.0
+        qpos = np.broadcast_to(m.qpos0, (k, n, m.nq)).copy()  # (K, T, nq)
+        qpos[..., self._arm_qpos] = q
+        for adr, value in self._hand_joint_values(hand).items():
+            qpos[..., adr] = value
+        qvel = np.zeros((k, n, m.nv))
+        qacc = np.zeros((k, n, m.nv))
+        qvel[..., self._arm_dof] = qd
+        qacc[..., self._arm_dof] = qdd
+        force = np.empty((k, n, m.nv))
+        d_qpos, d_qvel, d_qacc, d_force = d.qpos, d.qvel, d.qacc, d.qfrc_inverse
+        inverse = mujoco.mj_inverse
         for i in range(k):
             for t in range(n):
-                d.qpos[self._arm_qpos] = q[i, t]
-                d.qpos[hand_adr] = hand_q[i, t]
-                d.qvel[self._arm_dof] = qd[i, t]
-                d.qacc[self._arm_dof] = qdd[i, t]
-                mujoco.mj_inverse(m, d)
-                tau[i, t] = d.qfrc_inverse[self._arm_dof]
-        return tau
+                d_qpos[:] = qpos[i, t]
+                d_qvel[:] = qvel[i, t]
+                d_qacc[:] = qacc[i, t]
+                inverse(m, d)
+                force[i, t] = d_force
+        return force[..., self._arm_dof]
 
     def _controls(
         self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, hand: np.ndarray
