@@ -1,11 +1,20 @@
-"""Benchmark the robot stack: MuJoCo step rate, K = 5 roll-outs of 3 s, kinematics per batch.
+"""Benchmark the robot stack: MuJoCo step rate, K = 5 roll-outs of 3 s, kinematics per batch,
+the coupled DMP roll-out, and one pick-and-place learning session broken down by phase.
 
 Usage: python scripts/bench_sim.py [--out runs/bench_sim.json] [--repeats 3] [--threads N]
-       [--skip-sim]
+       [--skip-sim] [--session] [--updates 12] [--session-only]
 
 Section 4 times TaskSpaceMapper.map (K = 6, T = 1200: 4 s at 300 Hz) with the lean numpy
 loop against the original pytorch-kinematics loop (``_reference_loops``) in the same run,
 interleaved, and reports the ratio and the largest differences of q, qd, qdd.
+
+Section 5 times the coupled roll-out of DMP 2 (K = 6, the pick-and-place avoidance coupling)
+with the numpy loop and fused field against the torch loop and per-box torch formula, and
+checks that both give the same numbers. Section 6 (``--session``) runs one pick-and-place
+learning session (up, hierarchical, seed 0) and breaks it down: imports (in a fresh
+interpreter), construction, per update sampling, DMP roll-out, IK, inverse dynamics, MuJoCo,
+cost and PI² step, and the end-of-run figures and videos; wall-clock and CPU seconds (CPU
+seconds include MuJoCo's threads).
 
 Prints a table and writes the figures as JSON. Times are wall-clock medians on this
 machine (noisy on shared CPUs; compare ratios within one run).
@@ -16,6 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo loads: render without a display
 import platform
 import statistics
 import time
@@ -29,6 +40,7 @@ from torchdmp.robot.demo import REST_GRASP_POSITION
 from torchdmp.robot.kinematics import TaskSpaceMapper
 from torchdmp.robot.model import HAND_OPEN, REST_POSTURE, load_scene_model
 from torchdmp.robot.simulation import MujocoExecutor
+from torchdmp.tasks.avoidance import AvoidanceField
 
 DT = 1.0 / 300.0
 
@@ -42,14 +54,15 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def median_times(fns: dict[str, object], repeats: int) -> dict[str, float]:
-    """Median wall-clock time of each function, the functions run interleaved per repeat."""
+def median_times(fns: dict[str, object], repeats: int, clock=time.perf_counter) -> dict[str, float]:
+    """Median time of each function (wall-clock by default), the functions run interleaved
+    per repeat."""
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            start = time.perf_counter()
+            start = clock()
             fn()
-            times[name].append(time.perf_counter() - start)
+            times[name].append(clock() - start)
     return {name: statistics.median(t) for name, t in times.items()}
 
 
@@ -112,6 +125,225 @@ def reach_targets(k: int, n: int) -> torch.Tensor:
     return start + (ends - start)[:, None] * s[None, :, None]
 
 
+def compare_coupled_rollout(k: int, repeats: int) -> dict[str, float]:
+    """DMP 2 of pick-and-place with its avoidance coupling, K roll-outs: the numpy loop with
+    the fused field against the torch loop with the per-box torch formula, interleaved."""
+    from torchdmp import _stepping
+    from torchdmp.tasks.pick_and_place import (
+        PickAndPlaceConfig,
+        SceneGeometry,
+        avoidance_coupling,
+        make_sequence,
+    )
+
+    config = PickAndPlaceConfig()
+    geometry = SceneGeometry(config.direction)
+    sequence = make_sequence(config, geometry)
+    dmp = sequence[1]
+    gen = torch.Generator().manual_seed(0)
+    mask = torch.tensor([1.0, 1.0, 1.0, 0, 0, 0, 0], dtype=torch.float64)
+    theta = (
+        dmp.theta.detach()
+        + torch.randn(k, 7, dmp.n_basis, generator=gen, dtype=torch.float64) * mask[:, None]
+    )
+    goal = dmp.goal.detach() + 0.02 * torch.randn(k, 7, generator=gen, dtype=torch.float64) * mask
+    start = sequence[0].goal.detach().expand(k, 7)
+    coupling = avoidance_coupling(
+        geometry, start[:, 2] - geometry.source_top, AvoidanceField(), config.release_time
+    )
+
+    class TorchOnly:  # the same coupling without its numpy implementation
+        until = coupling.until
+
+        def __call__(self, t, x, xd):
+            return coupling(t, x, xd)
+
+    torch_only = TorchOnly()
+
+    def run(new: bool):
+        _stepping.ENABLED = new
+        try:
+            with torch.no_grad():
+                return dmp(
+                    theta=theta, goal=goal, start=start, coupling=coupling if new else torch_only
+                )
+        finally:
+            _stepping.ENABLED = True
+
+    old, new = run(False), run(True)
+    same = all(
+        torch.equal(getattr(old, name), getattr(new, name))
+        for name in ("positions", "velocities", "accelerations", "coupling")
+    )
+    n_coupled = sum(1 for t in dmp.time.tolist() if t < config.release_time - 1e-9 * dmp.dt)
+    t = median_times(
+        {"old": lambda: run(False), "new": lambda: run(True)},
+        max(3, repeats),
+        clock=time.process_time,
+    )
+    return {
+        "K": k,
+        "coupled_steps": n_coupled,
+        "samples": dmp.n_samples,
+        "rollout_old_s": t["old"],
+        "rollout_new_s": t["new"],
+        "per_step_old_us": 1e6 * t["old"] / n_coupled,
+        "per_step_new_us": 1e6 * t["new"] / n_coupled,
+        "speedup": t["old"] / t["new"],
+        "bit_identical": same,
+    }
+
+
+class _Phases:
+    """Wall-clock and CPU seconds per named phase (CPU: this process, all threads)."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+
+    def wrap(self, name: str, fn):
+        def timed(*args, **kwargs):
+            w, c = time.perf_counter(), time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.add(name, time.perf_counter() - w, time.process_time() - c)
+
+        return timed
+
+    def add(self, name: str, wall: float, cpu: float) -> None:
+        self.wall[name] = self.wall.get(name, 0.0) + wall
+        self.cpu[name] = self.cpu.get(name, 0.0) + cpu
+        self.calls[name] = self.calls.get(name, 0) + 1
+
+
+class _TimedRunner:
+    """A ``mujoco.rollout.Rollout`` whose ``rollout`` calls are timed."""
+
+    def __init__(self, runner, phases: _Phases) -> None:
+        self._runner = runner
+        self.rollout = phases.wrap("mujoco", runner.rollout)
+
+    def close(self) -> None:
+        self._runner.close()
+
+
+def session_breakdown(n_updates: int, out: Path) -> dict[str, object]:
+    """One pick-and-place session (up, hierarchical, seed 0), broken down by phase."""
+    import contextlib
+    import subprocess
+    import sys
+    import tempfile
+
+    from torchdmp import pi2 as pi2_module
+    from torchdmp.tasks import reproduce_pick_and_place as rpp
+    from torchdmp.tasks.pick_and_place import PickAndPlace, PickAndPlaceConfig, PickAndPlaceTask
+    from torchdmp.tasks.runner import SessionSpec, run_session
+
+    code = (
+        "import time; t = time.perf_counter(); import torch, mujoco, numpy; "
+        "import torchdmp.tasks.pick_and_place, torchdmp.robot; "
+        "torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0); "  # imports torch._dynamo
+        "print(time.perf_counter() - t)"
+    )
+    imports = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                   check=True).stdout.split()[-1])  # fmt: skip
+    phases = _Phases()
+    config = PickAndPlaceConfig(n_updates=n_updates)
+    w, c = time.perf_counter(), time.process_time()
+    world = PickAndPlace(config)
+    task = PickAndPlaceTask(config, world)
+    phases.add("construction", time.perf_counter() - w, time.process_time() - c)
+    world.rollout = phases.wrap("dmp_rollout", world.rollout)
+    world.mapper.map = phases.wrap("ik", world.mapper.map)
+    world.executor.feedforward_torques = phases.wrap(
+        "inverse_dynamics", world.executor.feedforward_torques
+    )
+    world.executor._runner = _TimedRunner(world.executor._runner, phases)
+    world.costs = phases.wrap("cost", world.costs)
+    task.metrics = phases.wrap("cost", task.metrics)
+    original_explore, original_step = pi2_module.PI2.explore, pi2_module.PI2.step
+
+    @contextlib.contextmanager
+    def explore(self, *args, **kwargs):
+        w, c = time.perf_counter(), time.process_time()
+        with original_explore(self, *args, **kwargs) as sample:
+            phases.add("sampling", time.perf_counter() - w, time.process_time() - c)
+            yield sample
+
+    pi2_module.PI2.explore = explore
+    pi2_module.PI2.step = phases.wrap("pi2_step", original_step)
+    spec = SessionSpec(
+        strategy=config.strategy,
+        seed=0,
+        n_updates=config.n_updates,
+        n_rollouts=config.n_rollouts,
+        decay=config.decay,
+        eliteness=config.eliteness,
+    )
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            w, c = time.perf_counter(), time.process_time()
+            result = run_session(task, spec, Path(tmp) / "session")
+            session_wall, session_cpu = time.perf_counter() - w, time.process_time() - c
+    finally:
+        pi2_module.PI2.explore, pi2_module.PI2.step = original_explore, original_step
+    # what the session itself spent (the end phase below rolls out and simulates again)
+    session_phases = (dict(phases.wall), dict(phases.cpu), dict(phases.calls))
+    # the end of a reproduction, for this one session: results, figures, videos
+    name = f"{config.direction}-{config.strategy}"
+    sessions, tasks = {name: [result]}, {name: task}
+    out.mkdir(parents=True, exist_ok=True)
+    results = rpp.summarise(sessions, config.n_rollouts)
+    w, c = time.perf_counter(), time.process_time()
+    rpp.write_figures(out, results, sessions, tasks)
+    end_figures = (time.perf_counter() - w, time.process_time() - c)
+    w, c = time.perf_counter(), time.process_time()
+    videos = rpp.videos_or_warning(out, sessions, tasks, jobs=2)  # as with --jobs 2
+    end_videos = (time.perf_counter() - w, time.process_time() - c)
+    phases.wall, phases.cpu, phases.calls = session_phases
+    phases.add("end_figures", *end_figures)
+    phases.add("end_videos", *end_videos)
+    inner = ("sampling", "dmp_rollout", "ik", "inverse_dynamics", "mujoco", "cost", "pi2_step")
+    other_wall = session_wall - sum(phases.wall.get(p, 0.0) for p in inner)
+    other_cpu = session_cpu - sum(phases.cpu.get(p, 0.0) for p in inner)
+    # inverse dynamics runs inside the executor, before MuJoCo's roll-out: not double counted
+    return {
+        "updates": n_updates,
+        "rollouts_per_batch": config.n_rollouts + 1,
+        "imports_s": imports,
+        "session_wall_s": session_wall,
+        "session_cpu_s": session_cpu,
+        "final_total": result.history[-1]["total"],
+        "phases_wall_s": phases.wall,
+        "phases_cpu_s": phases.cpu,
+        "phase_calls": phases.calls,
+        "other_in_session_wall_s": other_wall,
+        "other_in_session_cpu_s": other_cpu,
+        "videos": videos,
+    }
+
+
+def print_session(row: dict) -> None:
+    n = row["updates"]
+    print(f"one pick-and-place session, {n} updates, K+1 = {row['rollouts_per_batch']}:")
+    print(f"{'phase':<34}{'wall s':>10}{'CPU s':>10}{'wall/update':>13}")
+    print(f"{'  imports (fresh interpreter)':<34}{row['imports_s']:>10.2f}")
+    wall, cpu = row["phases_wall_s"], row["phases_cpu_s"]
+    for name in ("construction", "sampling", "dmp_rollout", "ik", "inverse_dynamics", "mujoco",
+                 "cost", "pi2_step", "end_figures", "end_videos"):  # fmt: skip
+        if name in wall:
+            per = f"{wall[name] / n:>13.3f}" if name not in ("construction",) else ""
+            print(f"{'  ' + name:<34}{wall[name]:>10.2f}{cpu[name]:>10.2f}{per}")
+    print(
+        f"{'  other (checkpoints, ...)':<34}{row['other_in_session_wall_s']:>10.2f}"
+        f"{row['other_in_session_cpu_s']:>10.2f}"
+    )
+    print(f"{'  session total':<34}{row['session_wall_s']:>10.2f}{row['session_cpu_s']:>10.2f}")
+    print(f"{'  final noise-free cost':<34}{row['final_total']:>10.4f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_sim.json"))
@@ -120,7 +352,16 @@ def main() -> None:
     parser.add_argument(
         "--skip-sim", action="store_true", help="only the kinematics (sections 3 and 4)"
     )
+    parser.add_argument(
+        "--session", action="store_true", help="also break one learning session down (6)"
+    )
+    parser.add_argument(
+        "--session-only", action="store_true", help="only sections 5 and 6 (implies --session)"
+    )
+    parser.add_argument("--updates", type=int, default=12, help="updates of that session")
     args = parser.parse_args()
+    if args.updates < 1:
+        parser.error("--updates must be at least 1")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
 
@@ -131,6 +372,26 @@ def main() -> None:
         "mujoco": mujoco.__version__,
         "torch_threads": torch.get_num_threads(),
     }
+
+    # 5. the coupled DMP roll-out (K = 6, pick-and-place avoidance), numpy loop vs torch loop
+    coupled = compare_coupled_rollout(6, args.repeats)
+    results["coupled_rollout"] = coupled
+    print(
+        f"coupled roll-out of DMP 2, K={coupled['K']}, {coupled['coupled_steps']} coupled steps "
+        "(CPU time): "
+        f"torch loop {coupled['per_step_old_us']:.1f} us/step, numpy loop "
+        f"{coupled['per_step_new_us']:.1f} us/step ({coupled['speedup']:.1f}x), "
+        f"bit-identical: {coupled['bit_identical']}"
+    )
+    if args.session or args.session_only:
+        row = session_breakdown(args.updates, args.out.parent / "bench_sim_session")
+        results["session"] = row
+        print_session(row)
+    if args.session_only:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=2))
+        print(f"wrote {args.out}")
+        return
 
     mapper = TaskSpaceMapper()
     n = round(3.0 / DT)
