@@ -54,6 +54,8 @@ PAPER_FINDINGS = {
     "hierarchical_lowest_mean_and_variance": "hierarchical: lowest mean and variance (up)",
     "greedy_grasps_higher_and_exceeds_1": "greedy grasps higher and its cost goes above 1.0",
 }
+#: frame rate and size (width, height) of the GIF videos
+VIDEO_FPS, VIDEO_SIZE = 10, (400, 300)
 #: "converged": the last this many roll-outs lowered the mean cost by at most 10 % of the
 #: whole decrease (defined in roll-outs, so it holds for any K and number of updates)
 CONVERGENCE_ROLLOUTS = 10
@@ -401,7 +403,9 @@ def _render_video(path: Path, qpos) -> str:
     cli.headless()
     tmp = temporary_path(path, ".gif")
     try:
-        render_rollout_gif(tmp, qpos, fps=15)
+        # 10 frames per second at 400 x 300 show the grasp, the transport and the set-down as
+        # well as 15 at 480 x 360 did, at less than half the rendering and encoding time
+        render_rollout_gif(tmp, qpos, fps=VIDEO_FPS, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)
