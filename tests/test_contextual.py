@@ -53,7 +53,7 @@ def test_differentiable_cost_equals_the_tasks_cost() -> None:
     # with the paper's via-points, the initial policy costs the task's initial cost
     paper = torch.tensor([cv.PAPER_VIAPOINTS], dtype=torch.float64)
     initial = cv.differentiable_cost(sequence, layout, layout.initial[None], paper, config)
-    assert float(initial["total"][0]) == pytest.approx(vp.initial_cost(config), rel=1e-12)
+    assert float(initial["total"][0].detach()) == pytest.approx(vp.initial_cost(config), rel=1e-12)
     # gradients reach every learned entry
     costs["total"].sum().backward()
     assert flat.grad is not None and bool(torch.isfinite(flat.grad).all())
