@@ -38,8 +38,11 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from torchdmp import exceptions, pi2_updates
+    from torchdmp.cmaes import CMAES
     from torchdmp.dmp import DMP, Coupling
+    from torchdmp.optimizer import RolloutOptimizer, RolloutResult
     from torchdmp.pi2 import PI2, STRATEGIES, PI2Result
+    from torchdmp.pibb import PIBB
     from torchdmp.rollout import Rollout, SequenceRollout
     from torchdmp.sequence import DMPSequence, end_errors
 
@@ -53,6 +56,10 @@ _LAZY = {
     "PI2": "torchdmp.pi2",
     "STRATEGIES": "torchdmp.pi2",
     "PI2Result": "torchdmp.pi2",
+    "PIBB": "torchdmp.pibb",
+    "CMAES": "torchdmp.cmaes",
+    "RolloutOptimizer": "torchdmp.optimizer",
+    "RolloutResult": "torchdmp.optimizer",
     "Rollout": "torchdmp.rollout",
     "SequenceRollout": "torchdmp.rollout",
     "DMPSequence": "torchdmp.sequence",
@@ -64,13 +71,17 @@ _LAZY = {
 }
 
 __all__ = [
+    "CMAES",
     "DMP",
     "PI2",
+    "PIBB",
     "STRATEGIES",
     "Coupling",
     "DMPSequence",
     "PI2Result",
     "Rollout",
+    "RolloutOptimizer",
+    "RolloutResult",
     "SequenceRollout",
     "__version__",
     "end_errors",

@@ -1,0 +1,116 @@
+"""CMAES: the wrapped cmaes.CMA behind PI²'s contract; bit-identical resume; learning."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+import torch
+import viapoint2d
+
+pytest.importorskip("cmaes")
+
+from torchdmp import CMAES
+from torchdmp.checkpoint import atomic_torch_save, torch_load
+from torchdmp.exceptions import InvalidArgumentError
+
+
+def run(n: int, opt: CMAES, seq) -> list[list[torch.Tensor]]:
+    samples = []
+    for _ in range(n):
+        with opt.explore() as noise:
+            rollout = seq()
+        samples.append([e.clone() for e in noise])
+        opt.step(viapoint2d.costs(rollout))
+    return samples
+
+
+def test_the_module_does_not_shadow_the_cmaes_package() -> None:
+    import cmaes
+
+    assert hasattr(cmaes, "CMA") and cmaes.__name__ == "cmaes"
+
+
+def test_initial_search_distribution_comes_from_the_groups_sigma() -> None:
+    seq = viapoint2d.make_sequence()
+    opt = CMAES(viapoint2d.groups(seq), 8, seed=0)
+    assert opt.cma.dim == 26 and opt.cma.population_size == 8
+    sig = [opt.current_sigma(g) for g in opt.param_groups]
+    torch.testing.assert_close(sig[0], torch.ones(2, dtype=torch.float64))  # θ of DMP 1
+    torch.testing.assert_close(sig[1], torch.full((2,), 0.05, dtype=torch.float64))  # g₁
+    assert torch.equal(sig[3], torch.zeros(2, dtype=torch.float64))  # g₂ not explored
+    noise = opt.sample()
+    assert torch.equal(noise[3], torch.zeros_like(noise[3]))
+
+
+@pytest.mark.parametrize("via_file", [False, True])
+def test_state_round_trips_bit_for_bit(tmp_path, via_file: bool) -> None:
+    seq_a = viapoint2d.make_sequence()
+    a = CMAES(viapoint2d.groups(seq_a), 8, seed=7)
+    run(3, a, seq_a)
+    saved_opt = a.state_dict()
+    saved_seq = {k: v.clone() for k, v in seq_a.state_dict().items()}
+    if via_file:  # the project's checkpoint files, and torch's safe loader
+        atomic_torch_save(tmp_path / "c.pt", {"opt": saved_opt})
+        saved_opt = torch_load(tmp_path / "c.pt")["opt"]
+        buf = io.BytesIO()
+        torch.save(a.state_dict(), buf)
+        buf.seek(0)
+        torch.load(buf, weights_only=True)
+    after_a = run(4, a, seq_a)
+    seq_b = viapoint2d.make_sequence()
+    b = CMAES(viapoint2d.groups(seq_b), 8, seed=123)
+    seq_b.load_state_dict(saved_seq)
+    b.load_state_dict(saved_opt)
+    after_b = run(4, b, seq_b)
+    for xa, xb in zip(after_a, after_b, strict=True):
+        for ea, eb in zip(xa, xb, strict=True):
+            assert torch.equal(ea, eb)
+    for pa, pb in zip(seq_a.parameters(), seq_b.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    assert b.updates == a.updates == 7
+
+
+def test_same_seed_same_run_other_seed_other_run() -> None:
+    def first(seed):
+        seq = viapoint2d.make_sequence()
+        return CMAES(viapoint2d.groups(seq), 8, seed=seed).sample()[0]
+
+    assert torch.equal(first(1), first(1))
+    assert not torch.equal(first(1), first(2))
+
+
+def test_learns_the_2d_viapoint() -> None:
+    seq = viapoint2d.make_sequence()
+    opt = CMAES(viapoint2d.groups(seq), 8, seed=0)
+    curve = viapoint2d.learn(seq, opt, 40)
+    assert curve[-1] < 0.2 * curve[0]
+
+
+def test_non_finite_rollouts_are_ranked_last_and_get_weight_zero() -> None:
+    seq = viapoint2d.make_sequence()
+    opt = CMAES(viapoint2d.groups(seq), 8, seed=0)
+    with opt.explore():
+        rollout = seq()
+    costs = viapoint2d.costs(rollout)
+    costs[2, 0, 5] = float("nan")
+    result = opt.step(costs)
+    assert result.n_invalid == 1 and float(result.weights[2]) == 0.0
+    assert float(result.weights.sum()) == pytest.approx(1.0)
+
+
+def test_parameters_moved_behind_its_back_are_refused() -> None:
+    seq = viapoint2d.make_sequence()
+    opt = CMAES(viapoint2d.groups(seq), 8, seed=0)
+    with torch.no_grad():
+        seq[0].theta.add_(0.1)
+    with pytest.raises(InvalidArgumentError, match=r"changed outside CMAES\.step"):
+        opt.sample()
+
+
+def test_a_state_of_another_population_size_is_refused() -> None:
+    seq = viapoint2d.make_sequence()
+    saved = CMAES(viapoint2d.groups(seq), 8, seed=0).state_dict()
+    other = CMAES(viapoint2d.groups(seq), 6, seed=0)
+    with pytest.raises(InvalidArgumentError, match="n_rollouts: saved 8"):
+        other.load_state_dict(saved)
