@@ -192,11 +192,7 @@ def _read_checkpoint(ckpt_path: Path, settings: Mapping[str, Any]) -> dict[str, 
             f"mix results of both; {RESTART_HINT}"
         )
     history = ckpt.get("history")
-    updates = (
-        ckpt["optimizer"].get("pi2", {}).get("updates")
-        if isinstance(ckpt["optimizer"], dict)
-        else None
-    )
+    updates = saved_updates(ckpt["optimizer"])
     if (
         not isinstance(history, list)
         or not isinstance(updates, int)
@@ -208,6 +204,18 @@ def _read_checkpoint(ckpt_path: Path, settings: Mapping[str, Any]) -> dict[str, 
             f"count); {RESTART_HINT}"
         )
     return ckpt
+
+
+def saved_updates(optimizer_state: Any) -> int | None:
+    """The update counter of a saved optimizer state: ``state["pi2"]["updates"]`` for PI2,
+    ``state[STATE_KEY]["updates"]`` for any other :class:`~torchdmp.RolloutOptimizer`."""
+    if not isinstance(optimizer_state, dict):
+        return None
+    for key, entry in optimizer_state.items():
+        if key not in ("state", "param_groups") and isinstance(entry, dict):
+            if isinstance(entry.get("updates"), int):
+                return entry["updates"]
+    return None
 
 
 def inspect_session(
@@ -223,7 +231,7 @@ def inspect_session(
     if not ckpt_path.exists():
         return None
     ckpt = _read_checkpoint(ckpt_path, settings)
-    updates = ckpt["optimizer"]["pi2"]["updates"]
+    updates = saved_updates(ckpt["optimizer"])
     return SessionCheckpoint(ckpt_path, updates, updates >= ckpt["spec"]["n_updates"])
 
 
@@ -238,6 +246,7 @@ def run_session(
     crash_after: int | None = None,
     max_retries: int = 10,
     settings: Mapping[str, Any] | None = None,
+    make_optimizer: Callable[[list[dict], SessionSpec], Any] | None = None,
 ) -> SessionResult:
     """Run (or resume, or just load) one learning session.
 
@@ -255,6 +264,10 @@ def run_session(
             :class:`~torchdmp.exceptions.NonFiniteError`.
         settings: what a checkpoint must match to be resumed (default:
             :func:`session_settings` of ``task.hparams()`` and ``spec``).
+        make_optimizer: builds the optimizer from the task's parameter groups and ``spec``
+            (any :class:`~torchdmp.RolloutOptimizer`: PIBB, CMAES, …); default
+            ``PI2(groups, spec.n_rollouts, strategy=spec.strategy, decay=spec.decay,
+            eliteness=spec.eliteness, seed=spec.seed)``.
 
     Raises:
         CheckpointError: the checkpoint is unreadable or was made under other settings.
@@ -269,14 +282,17 @@ def run_session(
     settings = _jsonable(dict(settings))
     remove_stale_temporaries(session_dir)
     sequence = task.make_sequence()
-    opt = PI2(
-        task.pi2_groups(sequence),
-        n_rollouts=spec.n_rollouts,
-        strategy=spec.strategy,  # type: ignore[arg-type]
-        decay=spec.decay,
-        eliteness=spec.eliteness,
-        seed=spec.seed,
-    )
+    if make_optimizer is not None:
+        opt = make_optimizer(task.pi2_groups(sequence), spec)
+    else:
+        opt = PI2(
+            task.pi2_groups(sequence),
+            n_rollouts=spec.n_rollouts,
+            strategy=spec.strategy,  # type: ignore[arg-type]
+            decay=spec.decay,
+            eliteness=spec.eliteness,
+            seed=spec.seed,
+        )
     in_batch = bool(getattr(task, "evaluate_in_batch", False))
     history: list[dict[str, float]] = []
     resumed = ckpt_path.exists()
