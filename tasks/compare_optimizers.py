@@ -272,10 +272,16 @@ def summarise(curves: dict[str, dict[str, Any]], k: int, n_updates: int) -> dict
             **({"note": entry["note"]} if "note" in entry else {}),
         }
     best = min(m["final_mean"] for m in out["methods"].values())
+    samplers = [m["final_mean"] for name, m in out["methods"].items() if name != "adam"]
+    best_sampler = min(samplers) if samplers else best
     out["best_final_mean"] = best
+    out["best_sampler_final_mean"] = best_sampler  # without the gradient baseline
     for m in out["methods"].values():
-        hit = [r for r, c in zip(m["rollouts"], m["curve_mean"], strict=True) if c <= 1.1 * best]
-        m["rollouts_to_110pct_best"] = hit[0] if hit else None
+        for key, target in (("best", best), ("best_sampler", best_sampler)):
+            hit = [
+                r for r, c in zip(m["rollouts"], m["curve_mean"], strict=True) if c <= 1.1 * target
+            ]
+            m[f"rollouts_to_110pct_{key}"] = hit[0] if hit else None
     return out
 
 
@@ -306,18 +312,23 @@ def write_figure(path: Path, task_name: str, summary: dict[str, Any]) -> None:
 
 def print_table(results: dict[str, Any]) -> None:
     for task_name, summary in results["tasks"].items():
-        best = summary["best_final_mean"]
+        best, sampler = summary["best_final_mean"], summary["best_sampler_final_mean"]
         print(
-            f"\n{task_name}: budget {summary['budget_rollouts']} roll-outs, "
-            f"best final mean {best:.4g}"
+            f"\n{task_name}: budget {summary['budget_rollouts']} roll-outs, initial cost "
+            f"{next(iter(summary['methods'].values()))['initial']:.4g}, best final mean "
+            f"{best:.4g} (of the sampling methods {sampler:.4g}); roll-outs until the mean "
+            "curve is within 110 % of each"
         )
-        print(f"  {'method':<18} {'n':>3} {'final cost (mean ± std)':>26} {'to 110 % best':>14}")
+        print(
+            f"  {'method':<18} {'n':>3} {'final cost (mean ± std)':>26} {'to 110 % best':>14} "
+            f"{'to 110 % best sampler':>22}"
+        )
         for method, m in summary["methods"].items():
-            hit = m["rollouts_to_110pct_best"]
+            hit, hit_s = m["rollouts_to_110pct_best"], m["rollouts_to_110pct_best_sampler"]
             print(
                 f"  {method:<18} {m['n_seeds']:>3} "
                 f"{m['final_mean']:>14.4g} ± {m['final_std']:<9.3g} "
-                f"{'never' if hit is None else hit:>14}"
+                f"{'never' if hit is None else hit:>14} {'never' if hit_s is None else hit_s:>22}"
             )
     for name, why in results["skipped"].items():
         print(f"  ({name}: {why})")
