@@ -168,3 +168,12 @@ def test_a_state_with_other_covariance_settings_is_refused() -> None:
     other = PIBB(viapoint2d.groups(seq), 8)
     with pytest.raises(InvalidArgumentError, match="covariance_adaptation: saved True"):
         other.load_state_dict(saved)
+
+
+def test_doctest() -> None:
+    import doctest
+
+    import torchdmp.pibb
+
+    failures, tried = doctest.testmod(torchdmp.pibb, optionflags=doctest.ELLIPSIS)
+    assert tried > 0 and failures == 0
