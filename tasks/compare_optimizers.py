@@ -348,10 +348,6 @@ def main(argv: list[str] | None = None) -> int:
         cli.require_modules(PROG, {"tensorboard": "monitor"})
     import torch
 
-    from torchdmp.checkpoint import atomic_write_json
-    from torchdmp.exceptions import TorchDMPError
-    from torchdmp.tasks.runner import run_session
-
     torch.set_num_threads(1)  # tiny tensors: threading costs more than it gains
     out: Path = args.out
     tasks = {name: make_task(name, args.n_updates) for name in args.tasks}
@@ -364,7 +360,21 @@ def main(argv: list[str] | None = None) -> int:
             if method != "adam":
                 plan += [Session(out, name, task, method, s) for s in range(seeds)]
     found = [] if args.restart else cli.find_checkpoints(PROG, plan)
-    lock = cli.prepare_out(PROG, out)  # noqa: F841 (held until the process ends)
+    lock = cli.prepare_out(PROG, out)
+    try:
+        return _run(args, out, tasks, plan, found)
+    finally:  # release out/.lock also when main() is called in-process (tests, notebooks)
+        held = getattr(lock, "_file", None)
+        if held is not None:
+            held.close()
+
+
+def _run(args: argparse.Namespace, out: Path, tasks: dict, plan: list, found: list) -> int:
+    """The sessions, the summary and the outputs of :func:`main` (``out`` locked)."""
+    from torchdmp.checkpoint import atomic_write_json
+    from torchdmp.exceptions import TorchDMPError
+    from torchdmp.tasks.runner import run_session
+
     if args.restart:
         cli.discard([p for s in plan for p in (s.dir, s.tensorboard)])
     total = sum(s.spec.n_updates for s in plan)
