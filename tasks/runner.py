@@ -103,7 +103,12 @@ class LearningTask(Protocol):
         """Noise-free evaluation metrics, including ``"total"``."""
 
     def figure(self, sequence: DMPSequence, title: str) -> Any:
-        """A matplotlib figure of the current policy (for TensorBoard), or None."""
+        """A matplotlib figure of the current policy (for TensorBoard), or None.
+
+        A task may also offer ``figure_image(sequence, title)``, the same as an RGB image
+        ((H, W, 3) uint8 array): the runner then logs that instead (cheaper to render many
+        times, see :class:`~torchdmp.tasks.viapoint.PathFigure`).
+        """
 
 
 @dataclass(frozen=True)
@@ -131,6 +136,12 @@ class SessionResult:
     sequence: DMPSequence
     resumed_from: int
     resumed: bool = False
+
+
+def figure_due(update: int, n_updates: int, every: int) -> bool:
+    """Whether the figure of the policy after ``update`` updates is logged to TensorBoard:
+    every ``every`` updates and after the last one (``every`` = 0: never)."""
+    return every > 0 and update > 0 and (update % every == 0 or update == n_updates)
 
 
 def _jsonable(obj: Any) -> Any:
@@ -376,10 +387,15 @@ def run_session(
                 record(task.evaluate(sequence))
             if monitor is not None:
                 monitor.log_update(u, result, opt)
-                if figure_every and (u % figure_every == 0 or u == spec.n_updates):
-                    fig = task.figure(sequence, f"{spec.strategy}, seed {spec.seed}, update {u}")
-                    if fig is not None:
-                        monitor.log_figure("policy", fig, u)
+                if figure_due(u, spec.n_updates, figure_every):
+                    title = f"{spec.strategy}, seed {spec.seed}, update {u}"
+                    figure_image = getattr(task, "figure_image", None)
+                    if figure_image is not None:
+                        monitor.log_image("policy", figure_image(sequence, title), u)
+                    else:
+                        fig = task.figure(sequence, title)
+                        if fig is not None:
+                            monitor.log_figure("policy", fig, u)
             if in_batch and u == spec.n_updates:
                 record(task.evaluate(sequence))
             if not in_batch or u == spec.n_updates:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -218,11 +219,17 @@ def initial_cost(config: ViapointConfig | None = None) -> float:
 
 
 class ViapointTask:
-    """The via-point task as a :class:`~torchdmp.tasks.runner.LearningTask`."""
+    """The via-point task as a :class:`~torchdmp.tasks.runner.LearningTask`.
+
+    The figure logged to TensorBoard comes from :meth:`figure_image` (a :class:`PathFigure`
+    made on first use and reused); :meth:`figure` gives the same content as a matplotlib
+    figure of its own.
+    """
 
     def __init__(self, config: ViapointConfig) -> None:
         self.config = config
         self._initial_path = make_sequence(config)().positions.detach()
+        self._path_figure: PathFigure | None = None
 
     def make_sequence(self) -> DMPSequence:
         return make_sequence(self.config)
@@ -255,6 +262,133 @@ class ViapointTask:
         draw_paths(ax, self.config, self._initial_path, sequence().positions.detach(), title)
         fig.tight_layout()
         return fig
+
+    def figure_image(self, sequence: DMPSequence, title: str):
+        """The paths of the current policy as an RGB image, (H, W, 3) uint8 (for
+        TensorBoard): :meth:`figure`'s content, drawn by a reused :class:`PathFigure`."""
+        if self._path_figure is None:
+            self._path_figure = PathFigure(self.config, self._initial_path)
+        with torch.no_grad():
+            learned = sequence().positions.detach()
+        return self._path_figure.render(learned, title)
+
+
+class PathFigure:
+    """The x–y paths of :func:`draw_paths`, rendered fast again and again (for TensorBoard).
+
+    Drawing a whole matplotlib figure (axes, ticks, legend, layout) costs about 0.1 s, far
+    more than a learning update of this task. Here everything that stays the same (axes,
+    ticks, grid, the initial path, the legend below the axes) is drawn once per axis range
+    into a background that is kept, and each image only pastes the background and draws the
+    learned paths, the subgoal, the via-points and the title on it (blitting), in the order
+    :func:`draw_paths` draws them.
+
+    The axis range is the box around the initial path, the via-points and the learned path,
+    with a margin, rounded outwards to ``grid`` metres: it only depends on the image's own
+    data, and paths that move a little reuse a background.
+
+    Args:
+        config: the task (via-points).
+        initial: the initial path, (T, ≥ 2).
+        grid: the axis limits are multiples of this (m).
+        size: the figure's width and height (inches); ``dpi``: its resolution.
+    """
+
+    #: the backgrounds kept (one per axis range)
+    MAX_BACKGROUNDS = 16
+
+    def __init__(
+        self,
+        config: ViapointConfig,
+        initial: torch.Tensor,
+        *,
+        grid: float = 0.05,
+        size: float = 4.5,
+        dpi: float = 100.0,
+    ) -> None:
+        import numpy as np
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        self.grid = grid
+        initial = np.asarray(initial, dtype=float)
+        self._static = np.concatenate([initial[:, :2], np.asarray(config.viapoints, dtype=float)])
+        self.figure = Figure(figsize=(size, size), dpi=dpi)
+        self.canvas = FigureCanvasAgg(self.figure)
+        ax = self.figure.add_axes((0.15, 0.18, 0.8, 0.74))
+        self.axes = ax
+        ax.plot(initial[:, 0], initial[:, 1], color="0.75", lw=2, label="initial")
+        (self._dmp1,) = ax.plot([], [], color="tab:blue", lw=2, label="DMP 1")
+        (self._dmp2,) = ax.plot([], [], color="tab:purple", lw=2, label="DMP 2")
+        self._dynamic: list = [self._dmp1, self._dmp2]
+        for v in config.viapoints:
+            self._dynamic += ax.plot(*v, "kx", ms=9, mew=2)
+        (self._subgoal,) = ax.plot([], [], "o", color="tab:red", ms=5, label="subgoal g1")
+        self._dynamic.append(self._subgoal)
+        for d, v in enumerate(config.viapoints):
+            self._dynamic.append(
+                ax.annotate(
+                    f"via {d + 1}", v, textcoords="offset points", xytext=(5, 5), fontsize=8
+                )
+            )
+        self._title = self.figure.text(0.55, 0.95, "", ha="center", va="center", fontsize=9)
+        self._dynamic.append(self._title)
+        for artist in self._dynamic:
+            artist.set_animated(True)  # left out of the background
+        ax.set_aspect("equal")
+        ax.set_autoscale_on(False)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+        self.figure.legend(loc="lower center", ncol=4, fontsize=7, frameon=False)
+        self._backgrounds: dict[tuple[float, ...], Any] = {}
+
+    def limits(self, learned) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the axes for a learned path (T, ≥ 2)."""
+        import numpy as np
+
+        xy = np.concatenate([self._static, np.asarray(learned, dtype=float)[:, :2]])
+        low, high = xy.min(0), xy.max(0)
+        pad = np.maximum(0.05 * (high - low), 0.01)
+        g = self.grid
+        low = np.floor((low - pad) / g) * g
+        high = np.ceil((high + pad) / g) * g
+        return (
+            round(float(low[0]), 6),
+            round(float(high[0]), 6),
+            round(float(low[1]), 6),
+            round(float(high[1]), 6),
+        )
+
+    def _set_limits(self, limits: tuple[float, float, float, float]) -> None:
+        self.axes.set_xlim(limits[0], limits[1])
+        self.axes.set_ylim(limits[2], limits[3])
+        self.axes.apply_aspect()
+
+    def render(self, learned, title: str):
+        """The figure for a learned path (T, ≥ 2; two primitives of equal length) as an RGB
+        image, (H, W, 3) uint8."""
+        import numpy as np
+
+        learned = np.asarray(learned, dtype=float)
+        limits = self.limits(learned)
+        self._set_limits(limits)
+        background = self._backgrounds.get(limits)
+        if background is None:
+            if len(self._backgrounds) >= self.MAX_BACKGROUNDS:
+                self._backgrounds.pop(next(iter(self._backgrounds)))
+            self.canvas.draw()  # the animated (dynamic) artists are left out
+            background = self._backgrounds[limits] = self.canvas.copy_from_bbox(self.figure.bbox)
+        else:
+            self.canvas.restore_region(background)
+        n = learned.shape[0] // 2
+        self._dmp1.set_data(learned[:n, 0], learned[:n, 1])
+        self._dmp2.set_data(learned[n:, 0], learned[n:, 1])
+        self._subgoal.set_data(learned[n : n + 1, 0], learned[n : n + 1, 1])
+        self._title.set_text(title)
+        for artist in self._dynamic:
+            self.figure.draw_artist(artist)
+        return np.array(self.canvas.buffer_rgba())[..., :3]
 
 
 def draw_paths(

@@ -9,6 +9,10 @@
     monitor.close()
 
 Needs the ``tensorboard`` package (``pip install torchdmp[monitor]``).
+
+The scalars of one call share one event (one record in the event file instead of one per
+tag: TensorBoard shows the same tags and steps), and images are PNG-encoded at a fast
+compression level, not resampled: logging costs little next to a learning update.
 """
 
 from __future__ import annotations
@@ -20,7 +24,13 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from torchdmp.pi2 import PI2, PI2Result
+
+#: zlib level of the logged PNG images: 1 encodes about twice as fast as PIL's default 6
+#: for a file about 10 % larger
+PNG_COMPRESS_LEVEL = 1
 
 
 class TensorBoardMonitor:
@@ -52,33 +62,66 @@ class TensorBoardMonitor:
         evaluation: Mapping[str, float] | None = None,
     ) -> None:
         """Log one update: ``result`` of :meth:`PI2.step` and optional evaluation metrics."""
-        w = self.writer
         if evaluation:
             self.log_evaluation(step, evaluation)
+        values: dict[str, float] = {}
         costs = result.total_costs[torch.isfinite(result.total_costs)]
         if costs.numel():
-            w.add_scalar("rollouts/cost_mean", costs.mean().item(), step)
-            w.add_scalar("rollouts/cost_min", costs.min().item(), step)
-            w.add_scalar("rollouts/cost_max", costs.max().item(), step)
-            w.add_scalar(
-                "rollouts/cost_std", costs.std().item() if costs.numel() > 1 else 0.0, step
-            )
+            values["rollouts/cost_mean"] = costs.mean().item()
+            values["rollouts/cost_min"] = costs.min().item()
+            values["rollouts/cost_max"] = costs.max().item()
+            values["rollouts/cost_std"] = costs.std().item() if costs.numel() > 1 else 0.0
         for group, sigma in zip(optimizer.param_groups, result.sigma, strict=True):
             tag = f"exploration/sigma_{group['role']}_dmp{group['primitive'] + 1}"
-            w.add_scalar(tag, sigma.max().item(), step)
+            values[tag] = sigma.max().item()
         for d, ess in enumerate(result.effective_sample_size.tolist()):
-            w.add_scalar(f"pi2/effective_sample_size_dmp{d + 1}", ess, step)
-        w.add_scalar("pi2/n_invalid_rollouts", result.n_invalid, step)
-        w.add_scalar("pi2/skipped_steps", optimizer.skipped_steps, step)
+            values[f"pi2/effective_sample_size_dmp{d + 1}"] = ess
+        values["pi2/n_invalid_rollouts"] = result.n_invalid
+        values["pi2/skipped_steps"] = optimizer.skipped_steps
+        self.log_scalars(step, values)
 
     def log_evaluation(self, step: int, metrics: Mapping[str, float]) -> None:
         """Log the noise-free evaluation metrics of the policy after ``step`` updates."""
-        for name, value in metrics.items():
-            self.writer.add_scalar(f"eval/{name}", float(value), step)
+        self.log_scalars(step, {f"eval/{name}": value for name, value in metrics.items()})
+
+    def log_scalars(self, step: int, values: Mapping[str, float]) -> None:
+        """Log scalars ``{tag: value}`` at ``step``, as one event (what ``add_scalar`` would
+        write per tag: a ``simple_value`` each)."""
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        summary = Summary(
+            value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()]
+        )
+        self.writer._get_file_writer().add_summary(summary, step)
+
+    def log_image(self, tag: str, image: np.ndarray, step: int) -> None:
+        """Log an RGB image, a (height, width, 3) uint8 array."""
+        import io
+
+        from PIL import Image
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        height, width, channels = image.shape
+        buf = io.BytesIO()
+        Image.fromarray(image).save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+        encoded = Summary.Image(
+            height=height, width=width, colorspace=channels, encoded_image_string=buf.getvalue()
+        )
+        self.writer._get_file_writer().add_summary(
+            Summary(value=[Summary.Value(tag=tag, image=encoded)]), step
+        )
 
     def log_figure(self, tag: str, figure: Any, step: int) -> None:
-        """Log a matplotlib figure (closed afterwards)."""
-        self.writer.add_figure(tag, figure, step, close=True)
+        """Log a matplotlib figure as an image (the figure is closed afterwards)."""
+        import numpy as np
+        from matplotlib import pyplot as plt
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        canvas = FigureCanvasAgg(figure)
+        canvas.draw()
+        image = np.array(canvas.buffer_rgba())[..., :3]
+        plt.close(figure)
+        self.log_image(tag, image, step)
 
     def log_hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
         """Log the hyper-parameters with the final metrics (TensorBoard's HPARAMS tab)."""
@@ -90,7 +133,9 @@ class TensorBoardMonitor:
         )
 
     def flush(self) -> None:
+        """Write the pending events to the event file."""
         self.writer.flush()
 
     def close(self) -> None:
+        """Flush and close the event file."""
         self.writer.close()
