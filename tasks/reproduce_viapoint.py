@@ -14,7 +14,9 @@ sessions each and writes, under ``--out`` (default ``runs/viapoint``):
   other settings refuses to reuse them (``--restart`` discards them).
 
 torch and the task are imported after the arguments are parsed, so ``--help`` and bad
-values answer at once.
+values answer at once. The sessions run in ``--jobs`` worker processes (default 2), forked
+on Linux from this one once torch and the plotting and TensorBoard modules are loaded, so
+that a worker starts in milliseconds; each session's results are the same in any process.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -131,6 +134,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--jobs",
+        type=cli.integer(1),
+        default=2,
+        help="learning sessions run in parallel processes (1: in this process); the "
+        "results do not depend on it",
+    )
     p.add_argument(
         "--restart",
         action="store_true",
@@ -362,6 +372,102 @@ class Session:
         self.tensorboard = out / "tensorboard" / strategy / f"seed{seed}"
 
 
+#: the tasks of this process, one per strategy (a worker builds its own)
+_TASKS: dict[str, Any] = {}
+
+
+def run_planned(
+    session: Session,
+    *,
+    tensorboard: bool,
+    figure_every: int,
+    crash_after: int | None = None,
+    on_update=None,
+) -> SessionResult:
+    """Run (or resume, or load) one planned session, in this process or in a worker."""
+    from torchdmp.tasks.runner import run_session
+    from torchdmp.tasks.viapoint import ViapointTask
+
+    task = _TASKS.get(session.spec.strategy)
+    if task is None or task.config != session.config:
+        task = _TASKS[session.spec.strategy] = ViapointTask(session.config)
+    return run_session(
+        task,
+        session.spec,
+        session.dir,
+        tensorboard_dir=session.tensorboard if tensorboard else None,
+        figure_every=figure_every,
+        on_update=on_update,
+        crash_after=crash_after,
+        settings=session.settings,
+    )
+
+
+def _worker_init(parent_pid: int) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    cli.die_with_parent(parent_pid)
+
+
+def start_workers(jobs: int, tensorboard: bool):
+    """A pool of ``jobs`` worker processes, started now (call it before any thread starts:
+    the workers are forked on Linux). The modules the sessions use are loaded first, so
+    that the workers inherit them instead of importing them each."""
+    import importlib
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    preload = ["torchdmp.tasks.viapoint", "torchdmp.tasks.figures"]  # matplotlib
+    if tensorboard:
+        preload += ["torchdmp.monitor", "torch.utils.tensorboard"]
+    for module in preload:
+        importlib.import_module(module)
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    pool = ProcessPoolExecutor(
+        jobs,
+        mp_context=mp.get_context(method),
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    )
+    pool.submit(int).result()  # fork the workers now (all at once: the fork method)
+    return pool
+
+
+def run_sessions(
+    plan: list[Session], args: argparse.Namespace, bar: cli.Progress, pool=None
+) -> dict[str, list[SessionResult]]:
+    """Run the planned sessions, in ``pool`` if given, else in this process; the results
+    per strategy in the plan's order."""
+    run = partial(
+        run_planned,
+        tensorboard=not args.no_tensorboard,
+        figure_every=args.figure_every,
+        crash_after=args.crash_after,
+    )
+    if pool is None:
+        results = [run(s, on_update=bar.update) for s in plan]
+    else:
+        from concurrent.futures import FIRST_EXCEPTION, wait
+
+        futures = [pool.submit(run, s) for s in plan]
+        pending = set(futures)
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                for future in done:
+                    result = future.result()  # a session's error ends the run
+                    bar.update(result.spec.n_updates - result.resumed_from)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        results = [f.result() for f in futures]
+    sessions: dict[str, list[SessionResult]] = {}
+    for result in results:
+        sessions.setdefault(result.spec.strategy, []).append(result)
+    return sessions
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -380,7 +486,6 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from torchdmp.checkpoint import atomic_write_json
-    from torchdmp.tasks.runner import run_session
 
     torch.set_num_threads(1)  # tiny tensors: threading costs more than it gains
     out_dir: Path = args.out
@@ -393,28 +498,17 @@ def main(argv: list[str] | None = None) -> int:
     report = cli.resume_report(found, total_updates, out_dir / "sessions")
     if report:
         print(report, file=sys.stderr)
+    remaining = [s for s in plan if not any(f.complete and f.path.parent == s.dir for f in found)]
+    jobs = min(args.jobs, len(remaining))
+    # --crash-after kills this process: only meaningful for sessions run in it
+    pool = (
+        start_workers(jobs, not args.no_tensorboard) if jobs > 1 and not args.crash_after else None
+    )
     bar = cli.Progress(total_updates, "via-point", enabled=not args.no_progress)
     bar.update(sum(f.updates for f in found))
     start = time.perf_counter()
-    sessions: dict[str, list[SessionResult]] = {}
     try:
-        tasks = {}
-        for session in plan:
-            if session.spec.strategy not in tasks:
-                from torchdmp.tasks.viapoint import ViapointTask
-
-                tasks[session.spec.strategy] = ViapointTask(session.config)
-            result = run_session(
-                tasks[session.spec.strategy],
-                session.spec,
-                session.dir,
-                tensorboard_dir=None if args.no_tensorboard else session.tensorboard,
-                figure_every=args.figure_every,
-                on_update=bar.update,
-                crash_after=args.crash_after,
-                settings=session.settings,
-            )
-            sessions.setdefault(session.spec.strategy, []).append(result)
+        sessions = run_sessions(plan, args, bar, pool)
     except TorchDMPError as err:
         bar.close()
         cli.fail(PROG, str(err))

@@ -3,7 +3,11 @@
 A session is one learning run (one strategy, one seed). After every update its whole state
 (policy, optimizer with its random generator, learning curve) is written atomically to
 ``checkpoint.pt``; a session killed at any moment and started again continues from its last
-completed update and ends exactly as an uninterrupted one.
+checkpoint and ends exactly as an uninterrupted one. The state is serialised at once, and the
+file written (and synced to disk) by a background thread while the next update is computed;
+a session waits for one write to finish before it starts the next, and before it returns. A
+session killed during a write therefore resumes from the update before, as it would if killed
+during a synchronous write.
 
 A checkpoint also holds the *settings* it was made under: the task's whole configuration and
 the session's PI² settings (:func:`session_settings`). It is resumed only when they equal the
@@ -20,17 +24,19 @@ torch is imported on first use, so that command lines can parse their arguments 
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
 import signal
+import threading
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-from torchdmp.checkpoint import atomic_torch_save, remove_stale_temporaries, torch_load
+from torchdmp.checkpoint import atomic_write_bytes, remove_stale_temporaries, torch_load
 from torchdmp.exceptions import (
     CheckpointError,
     InvalidArgumentError,
@@ -136,6 +142,41 @@ class SessionResult:
     sequence: DMPSequence
     resumed_from: int
     resumed: bool = False
+
+
+class CheckpointWriter:
+    """Writes serialised checkpoints in a background thread, one at a time, in order.
+
+    :meth:`write` waits for the previous write (re-raising its error), then starts this one;
+    :meth:`wait` waits for the pending one. The data is serialised by the caller, so later
+    changes to the state cannot reach the file.
+    """
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def write(self, path: Path, data: bytes) -> None:
+        """Write ``data`` to ``path`` atomically (by :func:`.atomic_write_bytes`)."""
+        self.wait()
+
+        def run() -> None:
+            try:
+                atomic_write_bytes(path, data)
+            except BaseException as err:  # re-raised in the session's thread
+                self._error = err
+
+        self._thread = threading.Thread(target=run, name="checkpoint-writer", daemon=True)
+        self._thread.start()
+
+    def wait(self) -> None:
+        """Wait for the pending write; raise its error if it failed."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
 
 
 def figure_due(update: int, n_updates: int, every: int) -> bool:
@@ -270,6 +311,8 @@ def run_session(
     Raises:
         CheckpointError: the checkpoint is unreadable or was made under other settings.
     """
+    import torch
+
     from torchdmp import PI2
 
     session_dir = Path(session_dir)
@@ -321,11 +364,14 @@ def run_session(
             monitor.log_evaluation(len(history), metrics)
         history.append(metrics)
 
+    writer = CheckpointWriter()
+
     def save(optimizer_state: dict[str, Any]) -> None:
+        # the events up to this checkpoint's step reach the event file before it does
         if monitor is not None:
             monitor.flush()
-        atomic_torch_save(
-            ckpt_path,
+        buf = io.BytesIO()
+        torch.save(
             {
                 "settings": settings,
                 "spec": asdict(spec),
@@ -333,7 +379,9 @@ def run_session(
                 "optimizer": optimizer_state,
                 "history": history,
             },
+            buf,
         )
+        writer.write(ckpt_path, buf.getvalue())
 
     try:
         if not in_batch and not history:
@@ -404,6 +452,7 @@ def run_session(
                 on_update()
             done_here += 1
             if crash_after is not None and done_here >= crash_after:
+                writer.wait()
                 if monitor is not None:
                     monitor.flush()
                 os.kill(os.getpid(), signal.SIGKILL)
@@ -414,6 +463,9 @@ def run_session(
             hparams = {**getattr(task, "hparams", dict)(), **asdict(spec)}
             monitor.log_hparams(hparams, {"final_total": history[-1]["total"]})
     finally:
-        if monitor is not None:
-            monitor.close()
+        try:
+            writer.wait()  # no write outlives the session (its error, if any, is raised)
+        finally:
+            if monitor is not None:
+                monitor.close()
     return SessionResult(spec, history, sequence, resumed_from, resumed)

@@ -11,8 +11,8 @@
 Needs the ``tensorboard`` package (``pip install torchdmp[monitor]``).
 
 The scalars of one call share one event (one record in the event file instead of one per
-tag: TensorBoard shows the same tags and steps), and images are PNG-encoded at a fast
-compression level, not resampled: logging costs little next to a learning update.
+tag: TensorBoard shows the same tags and steps), and images are PNG-encoded fast
+(:func:`encode_png`): logging costs little next to a learning update.
 """
 
 from __future__ import annotations
@@ -28,9 +28,40 @@ if TYPE_CHECKING:
 
     from torchdmp.pi2 import PI2, PI2Result
 
-#: zlib level of the logged PNG images: 1 encodes about twice as fast as PIL's default 6
-#: for a file about 10 % larger
+#: zlib level of the logged PNG images: 1 compresses about 2.5 times as fast as 6, for a
+#: file about 20 % larger
 PNG_COMPRESS_LEVEL = 1
+
+
+def encode_png(image: np.ndarray, level: int = PNG_COMPRESS_LEVEL) -> bytes:
+    """An RGB (H, W, 3) or RGBA (H, W, 4) uint8 image as PNG: no row filter and zlib at
+    ``level``, about four times as fast as PIL's encoder (which tries a filter per row)."""
+    import struct
+    import zlib
+
+    import numpy as np
+
+    image = np.ascontiguousarray(image, dtype=np.uint8)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise ValueError(f"expected an (H, W, 3) or (H, W, 4) image, got shape {image.shape}")
+    height, width, channels = image.shape
+    rows = np.zeros((height, 1 + width * channels), dtype=np.uint8)  # filter byte 0: none
+    rows[:, 1:] = image.reshape(height, -1)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        body = kind + data
+        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
+
+    colour_type = 2 if channels == 3 else 6
+    header = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
+    return b"".join(
+        (
+            b"\x89PNG\r\n\x1a\n",
+            chunk(b"IHDR", header),
+            chunk(b"IDAT", zlib.compress(rows.tobytes(), level)),
+            chunk(b"IEND", b""),
+        )
+    )
 
 
 class TensorBoardMonitor:
@@ -96,16 +127,11 @@ class TensorBoardMonitor:
 
     def log_image(self, tag: str, image: np.ndarray, step: int) -> None:
         """Log an RGB image, a (height, width, 3) uint8 array."""
-        import io
-
-        from PIL import Image
         from tensorboard.compat.proto.summary_pb2 import Summary
 
         height, width, channels = image.shape
-        buf = io.BytesIO()
-        Image.fromarray(image).save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
         encoded = Summary.Image(
-            height=height, width=width, colorspace=channels, encoded_image_string=buf.getvalue()
+            height=height, width=width, colorspace=channels, encoded_image_string=encode_png(image)
         )
         self.writer._get_file_writer().add_summary(
             Summary(value=[Summary.Value(tag=tag, image=encoded)]), step
