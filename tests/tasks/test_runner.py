@@ -17,7 +17,9 @@ from torchdmp.tasks import reproduce_pick_and_place as rpp
 from torchdmp.tasks import reproduce_viapoint as rvp
 from torchdmp.tasks.pick_and_place import PickAndPlaceConfig
 from torchdmp.tasks.runner import (
+    CheckpointWriter,
     SessionSpec,
+    figure_due,
     inspect_session,
     run_session,
     session_settings,
@@ -167,6 +169,57 @@ def test_tensorboard_keeps_every_step_once_across_a_sigkill(tmp_path, in_batch: 
         assert [step for step, _ in resumed[tag]] == [step for step, _ in ref[tag]], tag
         values = [value for _, value in resumed[tag]]
         assert values == pytest.approx([value for _, value in ref[tag]]), tag
+
+
+@pytest.mark.parametrize(
+    ("n_updates", "every", "logged"),
+    [
+        (40, 10, [10, 20, 30, 40]),
+        (25, 10, [10, 20, 25]),  # the last update always
+        (3, 10, [3]),
+        (3, 1, [1, 2, 3]),
+        (40, 0, []),  # never
+        (0, 10, []),  # no update: no figure
+    ],
+)
+def test_figure_schedule_logs_every_n_updates_and_the_last(n_updates, every, logged) -> None:
+    assert [u for u in range(n_updates + 1) if figure_due(u, n_updates, every)] == logged
+
+
+def test_checkpoint_writer_writes_in_order_and_reraises_errors(tmp_path) -> None:
+    writer = CheckpointWriter()
+    for i in range(5):
+        writer.write(tmp_path / "c.bin", bytes([i]) * 1000)
+    writer.wait()
+    assert (tmp_path / "c.bin").read_bytes() == bytes([4]) * 1000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.bin"]  # no temporaries
+    (tmp_path / "file").write_text("not a folder")
+    writer.write(tmp_path / "file" / "c.bin", b"x")
+    with pytest.raises(OSError):
+        writer.wait()
+    writer.wait()  # the error is raised once
+
+
+class FigureTask(ViapointTask):
+    """A task with only the matplotlib figure (as pick-and-place)."""
+
+    figure_image = None
+
+
+@pytest.mark.parametrize("task_class", [ViapointTask, FigureTask], ids=["image", "figure"])
+def test_policy_figures_are_logged_on_schedule(tmp_path, task_class) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    config = ViapointConfig(n_updates=5, n_rollouts=4)
+    spec = SessionSpec("hierarchical", 0, 5, 4, 0.95)
+    task = task_class(config)
+    run_session(task, spec, tmp_path / "s", tensorboard_dir=tmp_path / "tb", figure_every=2)
+    acc = EventAccumulator(str(tmp_path / "tb"), size_guidance={"images": 0})
+    acc.Reload()
+    images = acc.Images("policy")
+    assert [e.step for e in images] == [2, 4, 5]
+    assert {(e.width, e.height) for e in images} == {(450, 450)}
+    assert [e.step for e in acc.Scalars("eval/total")] == [0, 1, 2, 3, 4, 5]
 
 
 # ------------------------------------------------------------------ the reproductions' checks

@@ -13,7 +13,14 @@ import torch
 from torchdmp import Rollout, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.tasks import reproduce_viapoint
-from torchdmp.tasks.viapoint import ViapointConfig, initial_cost, make_sequence, viapoint_costs
+from torchdmp.tasks.viapoint import (
+    PathFigure,
+    ViapointConfig,
+    ViapointTask,
+    initial_cost,
+    make_sequence,
+    viapoint_costs,
+)
 
 F64 = torch.float64
 
@@ -143,7 +150,7 @@ def test_short_reproduction_writes_valid_results(tmp_path) -> None:
         sigma = [e.value for e in acc.Scalars("exploration/sigma_goal_dmp1")]
         expected = [0.0] * 3 if name == "shape" else [0.02, 0.02 * 0.95, 0.02 * 0.95**2]
         assert sigma == pytest.approx(expected, rel=1e-6)
-        assert len(acc.Images("policy")) == 2  # updates 2 and 3 (the last)
+        assert [e.step for e in acc.Images("policy")] == [2, 3]  # every 2 and the last
 
 
 def _run(out, *extra) -> subprocess.CompletedProcess:
@@ -182,3 +189,58 @@ def test_killed_run_resumes_to_identical_results(tmp_path) -> None:
     assert a["strategies"] == b["strategies"]
     # no temporary files left behind by the atomic writes
     assert not list((tmp_path / "killed").rglob("*.tmp"))
+
+
+def test_path_figure_depends_only_on_its_path() -> None:
+    """The blitted images: the same path gives the same pixels whatever came before, and a
+    path leaving the axes gets wider axes (a new background)."""
+    config = ViapointConfig()
+    task = ViapointTask(config)
+    initial = make_sequence(config)().positions.detach()
+    moved = initial.clone()
+    moved[:, 0] += 0.3  # beyond the initial axes
+    first = PathFigure(config, initial)
+    a = first.render(initial, "a")
+    assert a.shape == (450, 450, 3) and a.dtype.name == "uint8"
+    b = first.render(moved, "b")
+    assert first.limits(moved)[1] > first.limits(initial)[1] >= float(initial[:, 0].max())
+    assert len(first._backgrounds) == 2
+    assert (first.render(initial, "a") == a).all()  # from the kept background
+    assert (PathFigure(config, initial).render(moved, "b") == b).all()  # as a fresh figure
+    assert not (first.render(initial, "other title") == a).all()
+    sequence = make_sequence(config)
+    assert (task.figure_image(sequence, "a") == a).all()
+
+
+def test_parallel_workers_give_the_results_of_one_process(tmp_path) -> None:
+    """--jobs 2 (forked workers) and --jobs 1: the same results.json byte for byte and the
+    same TensorBoard scalars and image steps."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    runs = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}"
+        res = _run(out, "--jobs", jobs, "--updates", "3", "--figure-every", "2")
+        assert res.returncode == 0, res.stderr
+        runs[jobs] = out
+    assert (runs["1"] / "results.json").read_bytes() == (runs["2"] / "results.json").read_bytes()
+    for name in ("greedy", "hierarchical"):
+        for seed in (0, 1):
+            accs = []
+            for out in runs.values():
+                acc = EventAccumulator(str(out / "tensorboard" / name / f"seed{seed}"))
+                acc.Reload()
+                accs.append(acc)
+            tags = accs[0].Tags()["scalars"]
+            assert tags == accs[1].Tags()["scalars"] and "eval/total" in tags
+            for tag in tags:
+                a, b = ([(e.step, e.value) for e in acc.Scalars(tag)] for acc in accs)
+                assert a == b, tag
+            assert [e.step for e in accs[1].Images("policy")] == [2, 3]
+
+
+def test_jobs_must_be_positive(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        reproduce_viapoint.main(["--out", str(tmp_path / "out"), "--jobs", "0"])
+    assert exc.value.code == 2 and "--jobs" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
