@@ -300,39 +300,67 @@ def compare(results: dict) -> dict:
 
 
 def write_figures(
-    out_dir: Path, config: ViapointConfig, sessions: dict[str, list[SessionResult]], results: dict
+    out_dir: Path,
+    config: ViapointConfig,
+    sessions: dict[str, list[SessionResult]],
+    results: dict,
+    pool: Any = None,
 ) -> None:
-    import numpy as np
+    """paths.png (the first session of each strategy), costs.png and learning_curves.png;
+    drawn in the workers of ``pool`` if given (two at a time), else here."""
+    import torch
 
+    with torch.no_grad():
+        paths = {
+            name: (runs[0].spec.seed, runs[0].history[-1]["total"], runs[0].sequence().positions)
+            for name, runs in sessions.items()
+        }
+    jobs = [
+        partial(paths_figure, out_dir / "paths.png", config, paths, results["initial"]["total"]),
+        partial(cost_figures, out_dir, results, list(sessions)),
+    ]
+    if pool is None:
+        for job in jobs:
+            job()
+    else:
+        for future in [pool.submit(job) for job in jobs]:
+            future.result()
+
+
+def paths_figure(
+    path: Path,
+    config: ViapointConfig,
+    paths: dict[str, tuple[int, float, Any]],
+    initial_total: float,
+) -> None:
+    """paths.png (Figs. 6–7): per strategy ``name: (seed, final total, learned path)``."""
     from torchdmp.tasks import figures
     from torchdmp.tasks.viapoint import draw_paths, make_sequence
 
     initial = make_sequence(config)().positions.detach()
-    fig, axes = figures.plt.subplots(
-        1, len(sessions), figsize=(4.2 * len(sessions), 4.4), squeeze=False
-    )
-    for ax, (name, runs) in zip(axes[0], sessions.items(), strict=True):
-        best = runs[0]
-        learned = best.sequence().positions.detach()
-        total = best.history[-1]["total"]
-        draw_paths(
-            ax,
-            config,
-            initial,
-            learned,
-            f"{name} (seed {best.spec.seed}): {results['initial']['total']:.0f} → {total:.0f}",
-        )
+    fig, axes = figures.plt.subplots(1, len(paths), figsize=(4.2 * len(paths), 4.4), squeeze=False)
+    for ax, (name, (seed, total, learned)) in zip(axes[0], paths.items(), strict=True):
+        title = f"{name} (seed {seed}): {initial_total:.0f} → {total:.0f}"
+        draw_paths(ax, config, initial, learned, title)
     fig.tight_layout()
-    figures.save(fig, out_dir / "paths.png")
+    figures.save(fig, path)
+
+
+def cost_figures(out_dir: Path, results: dict, strategies: list[str]) -> None:
+    """costs.png (Fig. 8) and learning_curves.png from results.json's content."""
+    import numpy as np
+
+    from torchdmp.tasks import figures
+
     bars = {"initial": results["initial"]["components"]}
-    bars.update({n: results["strategies"][n]["components"] for n in sessions})
+    bars.update({n: results["strategies"][n]["components"] for n in strategies})
     figures.save(
         figures.stacked_bars(
             bars, component_colours=COMPONENT_COLOURS, title="cost components per DMP (cf. Fig. 8)"
         ),
         out_dir / "costs.png",
     )
-    curves = {n: np.array(results["strategies"][n]["learning_curves"]) for n in sessions}
+    curves = {n: np.array(results["strategies"][n]["learning_curves"]) for n in strategies}
     figures.save(
         figures.learning_curves(curves, log=True, title="via-point task, mean ± std"),
         out_dir / "learning_curves.png",
@@ -438,8 +466,8 @@ def start_workers(jobs: int, tensorboard: bool):
 def run_sessions(
     plan: list[Session], args: argparse.Namespace, bar: cli.Progress, pool=None
 ) -> dict[str, list[SessionResult]]:
-    """Run the planned sessions, in ``pool`` if given, else in this process; the results
-    per strategy in the plan's order."""
+    """Run the planned sessions, in ``pool`` if given (left open), else in this process;
+    the results per strategy in the plan's order."""
     run = partial(
         run_planned,
         tensorboard=not args.no_tensorboard,
@@ -453,14 +481,11 @@ def run_sessions(
 
         futures = [pool.submit(run, s) for s in plan]
         pending = set(futures)
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                for future in done:
-                    result = future.result()  # a session's error ends the run
-                    bar.update(result.spec.n_updates - result.resumed_from)
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for future in done:
+                result = future.result()  # a session's error ends the run
+                bar.update(result.spec.n_updates - result.resumed_from)
         results = [f.result() for f in futures]
     sessions: dict[str, list[SessionResult]] = {}
     for result in results:
@@ -508,14 +533,18 @@ def main(argv: list[str] | None = None) -> int:
     bar.update(sum(f.updates for f in found))
     start = time.perf_counter()
     try:
-        sessions = run_sessions(plan, args, bar, pool)
-    except TorchDMPError as err:
+        try:
+            sessions = run_sessions(plan, args, bar, pool)
+        except TorchDMPError as err:
+            bar.close()
+            cli.fail(PROG, str(err))
         bar.close()
-        cli.fail(PROG, str(err))
-    bar.close()
-    results = summarise(config, sessions)
-    atomic_write_json(out_dir / "results.json", results)
-    write_figures(out_dir, config, sessions, results)
+        results = summarise(config, sessions)
+        atomic_write_json(out_dir / "results.json", results)
+        write_figures(out_dir, config, sessions, results, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     print_table(results)
     print(
         f"\nwrote {out_dir}/results.json, paths.png, costs.png, learning_curves.png "

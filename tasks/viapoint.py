@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -267,7 +267,7 @@ class ViapointTask:
         """The paths of the current policy as an RGB image, (H, W, 3) uint8 (for
         TensorBoard): :meth:`figure`'s content, drawn by a reused :class:`PathFigure`."""
         if self._path_figure is None:
-            self._path_figure = PathFigure(self.config, self._initial_path)
+            self._path_figure = PathFigure.shared(self.config, self._initial_path)
         with torch.no_grad():
             learned = sequence().positions.detach()
         return self._path_figure.render(learned, title)
@@ -296,6 +296,24 @@ class PathFigure:
 
     #: the backgrounds kept (one per axis range)
     MAX_BACKGROUNDS = 16
+    #: the figures :meth:`shared` keeps (one per via-points and initial path)
+    MAX_SHARED = 4
+    _shared: ClassVar[dict[tuple, PathFigure]] = {}  # per process
+
+    @classmethod
+    def shared(cls, config: ViapointConfig, initial: torch.Tensor) -> PathFigure:
+        """The figure of this process for these via-points and this initial path (the
+        strategies of one run share it, and its backgrounds)."""
+        import numpy as np
+
+        path = np.asarray(initial, dtype=float)
+        key = (tuple(map(tuple, config.viapoints)), path.shape, path.tobytes())
+        figure = cls._shared.get(key)
+        if figure is None:
+            if len(cls._shared) >= cls.MAX_SHARED:
+                cls._shared.pop(next(iter(cls._shared)))
+            figure = cls._shared[key] = cls(config, initial)
+        return figure
 
     def __init__(
         self,
