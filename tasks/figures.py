@@ -1,14 +1,22 @@
-"""Matplotlib figures shared by the reproductions (headless: the Agg backend)."""
+"""Matplotlib figures shared by the reproductions (headless: the Agg backend).
+
+The figures here are made by :func:`subplots`, without pyplot (whose import costs about a
+third of a second more than matplotlib's figure and Agg canvas). ``figures.plt`` still gives
+pyplot, imported on first use, set to Agg.
+"""
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 COLOURS = {
     "shape": "tab:blue",
@@ -16,6 +24,23 @@ COLOURS = {
     "greedy": "tab:red",
     "hierarchical": "tab:green",
 }
+
+
+def __getattr__(name: str) -> Any:
+    if name == "plt":  # pyplot on demand (figures.plt.subplots, as before)
+        import matplotlib.pyplot as plt
+
+        return plt
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def subplots(nrows: int = 1, ncols: int = 1, **kwargs: Any) -> tuple[Figure, Any]:
+    """Like ``pyplot.subplots`` (``figsize``, ``squeeze``, …), for a figure that pyplot does
+    not manage (drawn on an Agg canvas; nothing to close)."""
+    figure_keys = ("figsize", "dpi", "layout")
+    fig = Figure(**{k: kwargs.pop(k) for k in figure_keys if k in kwargs})
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
 
 
 def learning_curves(
@@ -28,7 +53,7 @@ def learning_curves(
     title: str = "",
 ):
     """Mean ± std over sessions per label; ``curves[label]`` is (sessions, updates + 1)."""
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = subplots(figsize=(6, 4))
     for label, c in curves.items():
         c = np.asarray(c, dtype=float)
         x = np.arange(c.shape[1]) * x_scale
@@ -58,7 +83,7 @@ def stacked_bars(
 
     The total of each label is drawn as a red marker above its pair of bars (as in Fig. 8).
     """
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = subplots(figsize=(8, 4))
     labels = list(components)
     width = 0.38
     for i, label in enumerate(labels):
@@ -102,5 +127,12 @@ def save(fig, path) -> None:
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
+    close(fig)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def close(fig) -> None:
+    """Close a figure if pyplot manages it (one of :func:`subplots` needs nothing)."""
+    plt = sys.modules.get("matplotlib.pyplot")
+    if plt is not None:
+        plt.close(fig)

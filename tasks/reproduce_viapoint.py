@@ -338,7 +338,7 @@ def paths_figure(
     from torchdmp.tasks.viapoint import draw_paths, make_sequence
 
     initial = make_sequence(config)().positions.detach()
-    fig, axes = figures.plt.subplots(1, len(paths), figsize=(4.2 * len(paths), 4.4), squeeze=False)
+    fig, axes = figures.subplots(1, len(paths), figsize=(4.2 * len(paths), 4.4), squeeze=False)
     for ax, (name, (seed, total, learned)) in zip(axes[0], paths.items(), strict=True):
         title = f"{name} (seed {seed}): {initial_total:.0f} → {total:.0f}"
         draw_paths(ax, config, initial, learned, title)
@@ -438,20 +438,37 @@ def _worker_init(parent_pid: int) -> None:
     cli.die_with_parent(parent_pid)
 
 
-def start_workers(jobs: int, tensorboard: bool):
+def warm_up(session: Session, *, tensorboard: bool, figure_every: int) -> None:
+    """Load here what every session loads on first use: the modules of the task, of PI²
+    (whatever its construction imports), of TensorBoard and of the path figure, and the
+    path figure itself. Forked workers then inherit them instead of loading them each.
+    Nothing here changes a session's results (each builds its own policy and PI²)."""
+    from torchdmp import PI2
+    from torchdmp.tasks import figures  # noqa: F401 (matplotlib)
+    from torchdmp.tasks.viapoint import ViapointTask
+
+    task = _TASKS.get(session.spec.strategy)
+    if task is None or task.config != session.config:
+        task = _TASKS[session.spec.strategy] = ViapointTask(session.config)
+    sequence = task.make_sequence()
+    PI2(task.pi2_groups(sequence), n_rollouts=session.spec.n_rollouts, seed=0)
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter  # noqa: F401
+
+        from torchdmp.monitor import TensorBoardMonitor  # noqa: F401
+
+        if figure_every:
+            task.figure_image(sequence, "")
+
+
+def start_workers(jobs: int, first: Session, *, tensorboard: bool, figure_every: int):
     """A pool of ``jobs`` worker processes, started now (call it before any thread starts:
-    the workers are forked on Linux). The modules the sessions use are loaded first, so
-    that the workers inherit them instead of importing them each."""
-    import importlib
+    the workers are forked on Linux), after :func:`warm_up` for the ``first`` session."""
     import multiprocessing as mp
     import os
     from concurrent.futures import ProcessPoolExecutor
 
-    preload = ["torchdmp.tasks.viapoint", "torchdmp.tasks.figures"]  # matplotlib
-    if tensorboard:
-        preload += ["torchdmp.monitor", "torch.utils.tensorboard"]
-    for module in preload:
-        importlib.import_module(module)
+    warm_up(first, tensorboard=tensorboard, figure_every=figure_every)
     method = "fork" if sys.platform.startswith("linux") else "spawn"
     pool = ProcessPoolExecutor(
         jobs,
@@ -526,9 +543,11 @@ def main(argv: list[str] | None = None) -> int:
     remaining = [s for s in plan if not any(f.complete and f.path.parent == s.dir for f in found)]
     jobs = min(args.jobs, len(remaining))
     # --crash-after kills this process: only meaningful for sessions run in it
-    pool = (
-        start_workers(jobs, not args.no_tensorboard) if jobs > 1 and not args.crash_after else None
-    )
+    pool = None
+    if jobs > 1 and not args.crash_after:
+        pool = start_workers(
+            jobs, remaining[0], tensorboard=not args.no_tensorboard, figure_every=args.figure_every
+        )
     bar = cli.Progress(total_updates, "via-point", enabled=not args.no_progress)
     bar.update(sum(f.updates for f in found))
     start = time.perf_counter()

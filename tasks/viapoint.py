@@ -256,9 +256,9 @@ class ViapointTask:
         return metrics
 
     def figure(self, sequence: DMPSequence, title: str):
-        from torchdmp.tasks.figures import plt
+        from torchdmp.tasks.figures import subplots
 
-        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        fig, ax = subplots(figsize=(4.5, 4.5))
         draw_paths(ax, self.config, self._initial_path, sequence().positions.detach(), title)
         fig.tight_layout()
         return fig

@@ -139,14 +139,17 @@ class TensorBoardMonitor:
 
     def log_figure(self, tag: str, figure: Any, step: int) -> None:
         """Log a matplotlib figure as an image (the figure is closed afterwards)."""
+        import sys
+
         import numpy as np
-        from matplotlib import pyplot as plt
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         canvas = FigureCanvasAgg(figure)
         canvas.draw()
         image = np.array(canvas.buffer_rgba())[..., :3]
-        plt.close(figure)
+        plt = sys.modules.get("matplotlib.pyplot")  # a figure pyplot made is closed there
+        if plt is not None:
+            plt.close(figure)
         self.log_image(tag, image, step)
 
     def log_hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
