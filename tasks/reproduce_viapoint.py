@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--figure-every",
         type=cli.integer(0),
         default=10,
-        help="log the path figure to TensorBoard every N updates (0: never)",
+        help="log the path figure to TensorBoard every N updates and after the last (0: never)",
     )
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
