@@ -14,7 +14,9 @@ sessions each and writes, under ``--out`` (default ``runs/viapoint``):
   other settings refuses to reuse them (``--restart`` discards them).
 
 torch and the task are imported after the arguments are parsed, so ``--help`` and bad
-values answer at once.
+values answer at once. The sessions run in ``--jobs`` worker processes (default 2), forked
+on Linux from this one once torch and the plotting and TensorBoard modules are loaded, so
+that a worker starts in milliseconds; each session's results are the same in any process.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -127,10 +130,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--figure-every",
         type=cli.integer(0),
         default=10,
-        help="log the path figure to TensorBoard every N updates (0: never)",
+        help="log the path figure to TensorBoard every N updates and after the last (0: never)",
     )
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--jobs",
+        type=cli.integer(1),
+        default=2,
+        help="learning sessions run in parallel processes (1: in this process); the "
+        "results do not depend on it",
+    )
     p.add_argument(
         "--restart",
         action="store_true",
@@ -290,39 +300,67 @@ def compare(results: dict) -> dict:
 
 
 def write_figures(
-    out_dir: Path, config: ViapointConfig, sessions: dict[str, list[SessionResult]], results: dict
+    out_dir: Path,
+    config: ViapointConfig,
+    sessions: dict[str, list[SessionResult]],
+    results: dict,
+    pool: Any = None,
 ) -> None:
-    import numpy as np
+    """paths.png (the first session of each strategy), costs.png and learning_curves.png;
+    drawn in the workers of ``pool`` if given (two at a time), else here."""
+    import torch
 
+    with torch.no_grad():
+        paths = {
+            name: (runs[0].spec.seed, runs[0].history[-1]["total"], runs[0].sequence().positions)
+            for name, runs in sessions.items()
+        }
+    jobs = [
+        partial(paths_figure, out_dir / "paths.png", config, paths, results["initial"]["total"]),
+        partial(cost_figures, out_dir, results, list(sessions)),
+    ]
+    if pool is None:
+        for job in jobs:
+            job()
+    else:
+        for future in [pool.submit(job) for job in jobs]:
+            future.result()
+
+
+def paths_figure(
+    path: Path,
+    config: ViapointConfig,
+    paths: dict[str, tuple[int, float, Any]],
+    initial_total: float,
+) -> None:
+    """paths.png (Figs. 6–7): per strategy ``name: (seed, final total, learned path)``."""
     from torchdmp.tasks import figures
     from torchdmp.tasks.viapoint import draw_paths, make_sequence
 
     initial = make_sequence(config)().positions.detach()
-    fig, axes = figures.plt.subplots(
-        1, len(sessions), figsize=(4.2 * len(sessions), 4.4), squeeze=False
-    )
-    for ax, (name, runs) in zip(axes[0], sessions.items(), strict=True):
-        best = runs[0]
-        learned = best.sequence().positions.detach()
-        total = best.history[-1]["total"]
-        draw_paths(
-            ax,
-            config,
-            initial,
-            learned,
-            f"{name} (seed {best.spec.seed}): {results['initial']['total']:.0f} → {total:.0f}",
-        )
+    fig, axes = figures.subplots(1, len(paths), figsize=(4.2 * len(paths), 4.4), squeeze=False)
+    for ax, (name, (seed, total, learned)) in zip(axes[0], paths.items(), strict=True):
+        title = f"{name} (seed {seed}): {initial_total:.0f} → {total:.0f}"
+        draw_paths(ax, config, initial, learned, title)
     fig.tight_layout()
-    figures.save(fig, out_dir / "paths.png")
+    figures.save(fig, path)
+
+
+def cost_figures(out_dir: Path, results: dict, strategies: list[str]) -> None:
+    """costs.png (Fig. 8) and learning_curves.png from results.json's content."""
+    import numpy as np
+
+    from torchdmp.tasks import figures
+
     bars = {"initial": results["initial"]["components"]}
-    bars.update({n: results["strategies"][n]["components"] for n in sessions})
+    bars.update({n: results["strategies"][n]["components"] for n in strategies})
     figures.save(
         figures.stacked_bars(
             bars, component_colours=COMPONENT_COLOURS, title="cost components per DMP (cf. Fig. 8)"
         ),
         out_dir / "costs.png",
     )
-    curves = {n: np.array(results["strategies"][n]["learning_curves"]) for n in sessions}
+    curves = {n: np.array(results["strategies"][n]["learning_curves"]) for n in strategies}
     figures.save(
         figures.learning_curves(curves, log=True, title="via-point task, mean ± std"),
         out_dir / "learning_curves.png",
@@ -362,6 +400,116 @@ class Session:
         self.tensorboard = out / "tensorboard" / strategy / f"seed{seed}"
 
 
+#: the tasks of this process, one per strategy (a worker builds its own)
+_TASKS: dict[str, Any] = {}
+
+
+def run_planned(
+    session: Session,
+    *,
+    tensorboard: bool,
+    figure_every: int,
+    crash_after: int | None = None,
+    on_update=None,
+) -> SessionResult:
+    """Run (or resume, or load) one planned session, in this process or in a worker."""
+    from torchdmp.tasks.runner import run_session
+    from torchdmp.tasks.viapoint import ViapointTask
+
+    task = _TASKS.get(session.spec.strategy)
+    if task is None or task.config != session.config:
+        task = _TASKS[session.spec.strategy] = ViapointTask(session.config)
+    return run_session(
+        task,
+        session.spec,
+        session.dir,
+        tensorboard_dir=session.tensorboard if tensorboard else None,
+        figure_every=figure_every,
+        on_update=on_update,
+        crash_after=crash_after,
+        settings=session.settings,
+    )
+
+
+def _worker_init(parent_pid: int) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    cli.die_with_parent(parent_pid)
+
+
+def warm_up(session: Session, *, tensorboard: bool, figure_every: int) -> None:
+    """Load here what every session loads on first use: the modules of the task, of PI²
+    (whatever its construction imports), of TensorBoard and of the path figure, and the
+    path figure itself. Forked workers then inherit them instead of loading them each.
+    Nothing here changes a session's results (each builds its own policy and PI²)."""
+    from torchdmp import PI2
+    from torchdmp.tasks import figures  # noqa: F401 (matplotlib)
+    from torchdmp.tasks.viapoint import ViapointTask
+
+    task = _TASKS.get(session.spec.strategy)
+    if task is None or task.config != session.config:
+        task = _TASKS[session.spec.strategy] = ViapointTask(session.config)
+    sequence = task.make_sequence()
+    PI2(task.pi2_groups(sequence), n_rollouts=session.spec.n_rollouts, seed=0)
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter  # noqa: F401
+
+        from torchdmp.monitor import TensorBoardMonitor  # noqa: F401
+
+        if figure_every:
+            task.figure_image(sequence, "")
+
+
+def start_workers(jobs: int, first: Session, *, tensorboard: bool, figure_every: int):
+    """A pool of ``jobs`` worker processes, started now (call it before any thread starts:
+    the workers are forked on Linux), after :func:`warm_up` for the ``first`` session."""
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    warm_up(first, tensorboard=tensorboard, figure_every=figure_every)
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    pool = ProcessPoolExecutor(
+        jobs,
+        mp_context=mp.get_context(method),
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    )
+    pool.submit(int).result()  # fork the workers now (all at once: the fork method)
+    return pool
+
+
+def run_sessions(
+    plan: list[Session], args: argparse.Namespace, bar: cli.Progress, pool=None
+) -> dict[str, list[SessionResult]]:
+    """Run the planned sessions, in ``pool`` if given (left open), else in this process;
+    the results per strategy in the plan's order."""
+    run = partial(
+        run_planned,
+        tensorboard=not args.no_tensorboard,
+        figure_every=args.figure_every,
+        crash_after=args.crash_after,
+    )
+    if pool is None:
+        results = [run(s, on_update=bar.update) for s in plan]
+    else:
+        from concurrent.futures import FIRST_EXCEPTION, wait
+
+        futures = [pool.submit(run, s) for s in plan]
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for future in done:
+                result = future.result()  # a session's error ends the run
+                bar.update(result.spec.n_updates - result.resumed_from)
+        results = [f.result() for f in futures]
+    sessions: dict[str, list[SessionResult]] = {}
+    for result in results:
+        sessions.setdefault(result.spec.strategy, []).append(result)
+    return sessions
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -380,7 +528,6 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from torchdmp.checkpoint import atomic_write_json
-    from torchdmp.tasks.runner import run_session
 
     torch.set_num_threads(1)  # tiny tensors: threading costs more than it gains
     out_dir: Path = args.out
@@ -393,35 +540,30 @@ def main(argv: list[str] | None = None) -> int:
     report = cli.resume_report(found, total_updates, out_dir / "sessions")
     if report:
         print(report, file=sys.stderr)
+    remaining = [s for s in plan if not any(f.complete and f.path.parent == s.dir for f in found)]
+    jobs = min(args.jobs, len(remaining))
+    # --crash-after kills this process: only meaningful for sessions run in it
+    pool = None
+    if jobs > 1 and not args.crash_after:
+        pool = start_workers(
+            jobs, remaining[0], tensorboard=not args.no_tensorboard, figure_every=args.figure_every
+        )
     bar = cli.Progress(total_updates, "via-point", enabled=not args.no_progress)
     bar.update(sum(f.updates for f in found))
     start = time.perf_counter()
-    sessions: dict[str, list[SessionResult]] = {}
     try:
-        tasks = {}
-        for session in plan:
-            if session.spec.strategy not in tasks:
-                from torchdmp.tasks.viapoint import ViapointTask
-
-                tasks[session.spec.strategy] = ViapointTask(session.config)
-            result = run_session(
-                tasks[session.spec.strategy],
-                session.spec,
-                session.dir,
-                tensorboard_dir=None if args.no_tensorboard else session.tensorboard,
-                figure_every=args.figure_every,
-                on_update=bar.update,
-                crash_after=args.crash_after,
-                settings=session.settings,
-            )
-            sessions.setdefault(session.spec.strategy, []).append(result)
-    except TorchDMPError as err:
+        try:
+            sessions = run_sessions(plan, args, bar, pool)
+        except TorchDMPError as err:
+            bar.close()
+            cli.fail(PROG, str(err))
         bar.close()
-        cli.fail(PROG, str(err))
-    bar.close()
-    results = summarise(config, sessions)
-    atomic_write_json(out_dir / "results.json", results)
-    write_figures(out_dir, config, sessions, results)
+        results = summarise(config, sessions)
+        atomic_write_json(out_dir / "results.json", results)
+        write_figures(out_dir, config, sessions, results, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     print_table(results)
     print(
         f"\nwrote {out_dir}/results.json, paths.png, costs.png, learning_curves.png "
