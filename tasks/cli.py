@@ -361,3 +361,40 @@ def die_with_parent(parent_pid: int) -> None:
             time.sleep(0.5)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+# ---------------------------------------------------------------------------- backends
+def add_backend_options(parser: argparse.ArgumentParser) -> None:
+    """``--backend`` and ``--address``: where the sessions run (see :mod:`.backends`)."""
+    parser.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: this process (--jobs 1) or a pool of --jobs processes; ray: one Ray task "
+        "per session (pip install torchdmp[distributed]); results, checkpoints and resume "
+        "are the same",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: the address of a running Ray cluster (e.g. ray://head:10001; "
+        "--out must be on a file system every node mounts at the same path); without it, "
+        "Ray starts here with --jobs CPUs",
+    )
+
+
+def check_backend(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse ``--address`` without Ray, and Ray where it is not installed (exit 2)."""
+    if args.address is not None and args.backend != "ray":
+        parser.error("--address needs --backend ray")
+    if args.backend == "ray" and importlib.util.find_spec("ray") is None:
+        parser.error("--backend ray needs Ray: pip install torchdmp[distributed]")
+
+
+def ray_worker_setup() -> None:
+    """Set-up of a Ray worker process before its first session: headless rendering and one
+    torch thread (the sessions' tensors are small; Ray gives each task one CPU)."""
+    headless()
+    import torch
+
+    torch.set_num_threads(1)

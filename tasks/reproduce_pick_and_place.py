@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=2,
         help="learning sessions run in parallel processes (1: in this process)",
     )
+    cli.add_backend_options(p)
     p.add_argument(
         "--restart",
         action="store_true",
@@ -564,6 +565,14 @@ def run_sessions(
         crash_after=args.crash_after,
     )
     finished: dict[tuple[str, int], tuple[SessionResult, float]] = {}
+    if args.backend == "ray":
+        from torchdmp.tasks import backends
+
+        job = backends.Job(run, setup=cli.ray_worker_setup)
+        results = backends.run_all(
+            plan, job, jobs=args.jobs, on_update=bar.update, backend="ray", address=args.address
+        )
+        return {(s.name, s.seed): r for s, r in zip(plan, results, strict=True)}
     if args.jobs == 1:
         for s in plan:
             finished[(s.name, s.seed)] = run(s, on_update=bar.update)
@@ -592,6 +601,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cli.check_unique(parser, "--experiments", args.experiments)
     cli.check_unique(parser, "--seeds", args.seeds)
+    cli.check_backend(parser, args)
     cli.check_out(parser, args.out)
     cli.require_modules(PROG, {"matplotlib": "sim", "mujoco": "sim", "numpy": "sim"})
     if not args.no_tensorboard:

@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="learning sessions run in parallel processes (1: in this process); the "
         "results do not depend on it",
     )
+    cli.add_backend_options(p)
     p.add_argument(
         "--restart",
         action="store_true",
@@ -491,7 +492,14 @@ def run_sessions(
         figure_every=args.figure_every,
         crash_after=args.crash_after,
     )
-    if pool is None:
+    if args.backend == "ray":
+        from torchdmp.tasks import backends
+
+        job = backends.Job(run, setup=cli.ray_worker_setup)
+        results = backends.run_all(
+            plan, job, jobs=args.jobs, on_update=bar.update, backend="ray", address=args.address
+        )
+    elif pool is None:
         results = [run(s, on_update=bar.update) for s in plan]
     else:
         from concurrent.futures import FIRST_EXCEPTION, wait
@@ -515,6 +523,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cli.check_unique(parser, "--strategies", args.strategies)
     cli.check_unique(parser, "--seeds", args.seeds)
+    cli.check_backend(parser, args)
     cli.check_out(parser, args.out)
     cli.require_modules(PROG, {"matplotlib": "sim", "numpy": "sim"})
     if not args.no_tensorboard:
@@ -544,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = min(args.jobs, len(remaining))
     # --crash-after kills this process: only meaningful for sessions run in it
     pool = None
-    if jobs > 1 and not args.crash_after:
+    if jobs > 1 and not args.crash_after and args.backend == "local":
         pool = start_workers(
             jobs, remaining[0], tensorboard=not args.no_tensorboard, figure_every=args.figure_every
         )
