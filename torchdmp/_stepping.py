@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchdmp import _checks
+
 #: dtypes numpy computes exactly as torch does
 NUMPY_DTYPES = (torch.float32, torch.float64)
 #: False forces the torch loop (for benchmarks and the tests that compare both loops)
@@ -32,8 +34,8 @@ def numpy_loop_applies(coupling: Callable[..., Any], *tensors: torch.Tensor) -> 
     """Whether the coupled loop may run in numpy: every tensor on the CPU in float32 or
     float64, and no gradient to propagate (autograd off, or on with no input requiring a
     gradient and a coupling term with a numpy implementation, which holds no parameters)."""
-    if not ENABLED:
-        return False
+    if not ENABLED or not _checks.data_checks_apply(*tensors):
+        return False  # torch.compile or a torch.func transform: the torch loop traces
     for t in tensors:
         if t.device.type != "cpu" or t.dtype not in NUMPY_DTYPES:
             return False

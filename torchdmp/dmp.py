@@ -268,6 +268,8 @@ class DMP(nn.Module):
         # moves them with the module; the float64 values are kept as masters, from which
         # the buffers are re-derived when the dtype changes (see _apply).
         self._steps = integrator.step_matrices(self.alpha, self.beta, self.tau, self.dt)
+        st = self._steps  # as Python floats for the stepped loop (constants when traced)
+        self._step_coefficients = (st.phi.tolist(), st.g0.tolist(), st.g1.tolist(), st.gc.tolist())
         default_c, default_h = phase_mod.centres_and_widths(
             n_basis, self.alpha_phase, self.duration, self.tau
         )
@@ -288,6 +290,7 @@ class DMP(nn.Module):
                 "needed): use a larger dt"
             ) from err
         self._masters = masters
+        self._times = self.time.tolist()  # the sample times as the coupling term sees them
         # |Φ^i| and Σ_j |forced response| bound the roll-out from the inputs' magnitudes
         free = masters["_free"].abs().sum(-1).amax()
         forced = masters["_forced_basis"].abs().sum(-1).amax()
@@ -397,6 +400,8 @@ class DMP(nn.Module):
             buffer = self._buffers[name]
             if buffer is not None and buffer.dtype != dtype:
                 self._buffers[name] = _rounded(masters[name], buffer.dtype, buffer.device)
+        if "time" in before:
+            self._times = self._buffers["time"].tolist()
         return out
 
     def _normalised_basis(
@@ -486,17 +491,19 @@ class DMP(nn.Module):
                 )
                 c = None
             else:
-                self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
+                checked = _checks.data_checks_apply(theta, goal, start, v_start)
+                if checked:
+                    self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
                 forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
                 y, v, c = self._stepwise(theta, goal, start, v_start, forcing, coupling)
                 tau = self.tau
                 positions = goal[..., None, :] + y
                 velocities = v / tau
                 accelerations = (self.alpha * (-self.beta * y - v) + forcing + c) / tau**2
-                # the inputs alone do not bound a roll-out that a coupling term acted on
-                self._check_overflow(
-                    positions, velocities, accelerations, forcing, theta, goal, start
-                )
+                if checked:  # the inputs alone do not bound a coupled roll-out
+                    self._check_overflow(
+                        positions, velocities, accelerations, forcing, theta, goal, start
+                    )
         except RuntimeError as err:
             if not _checks.is_allocation_failure(err):
                 raise
@@ -751,13 +758,11 @@ class DMP(nn.Module):
 
         from torchdmp import _stepping
 
-        st = self._steps
-        phi = st.phi.tolist()
-        g0, g1, gc = st.g0.tolist(), st.g1.tolist(), st.gc.tolist()
+        phi, g0, g1, gc = self._step_coefficients
         batch = torch.broadcast_shapes(forcing.shape[:-2], v_start.shape[:-1])
         y = (start - goal).expand(*batch, self.n_dims)
         v = (self.tau * v_start).expand(*batch, self.n_dims)
-        times = self.time.tolist()
+        times = self._times
         # a coupling term that declares ``until`` is zero from then on: step only up to there
         until = float(getattr(coupling, "until", math.inf))
         n_coupled = sum(1 for t in times if t < until - 1e-9 * self.dt)
@@ -798,7 +803,7 @@ class DMP(nn.Module):
                     )
             c_c = torch.stack(cs, -2)
             finite = torch.isfinite(c_c.detach().movedim(-2, 0).reshape(n_coupled, -1)).all(1)
-            if not bool(finite.all()):  # one host sync for the whole loop
+            if _checks.data_checks_apply(c_c) and not bool(finite.all()):  # one host sync
                 bad = int(torch.argmin(finite.to(torch.uint8)))
                 raise NonFiniteError(f"coupling returned NaN or inf at t = {times[bad]:.4g}")
             y_c, v_c = torch.stack(ys, -2), torch.stack(vs, -2)
