@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -33,6 +34,16 @@ STRATEGIES: dict[str, tuple[bool, bool, str]] = {
 
 #: keys a PI2 parameter group may hold
 GROUP_KEYS = ("params", "role", "primitive", "sigma", "activations", "decay", "control_cost")
+
+
+def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
+    """dtype of the large products of a step: the model's, at least float32."""
+    return torch.promote_types(dtype, torch.float32)
+
+
+def _normalised(e: torch.Tensor) -> torch.Tensor:
+    """P = e / Σ_k e over roll-outs (dim 0)."""
+    return e / e.sum(0)
 
 
 def _fmt(x: float) -> str:
@@ -229,6 +240,8 @@ class PI2(Optimizer):
         self._skipped = 0
         self._pending: list[torch.Tensor] | None = None
         self._exploring = False
+        # per shape group: (activations, their version, dtype, time-reversed ShapeBasis)
+        self._bases: dict[int, tuple[torch.Tensor, int, torch.dtype, upd.ShapeBasis]] = {}
         super().__init__(self._group_list(params), defaults)
         self._check_group_set()
 
@@ -379,7 +392,13 @@ class PI2(Optimizer):
                     "parameters must be on one device"
                 )
         group["params"] = list(params)
-        super().add_param_group(group)
+        # What Optimizer.add_param_group would do beyond the checks above (one leaf tensor,
+        # in no other group): fill in the defaults and append. It is not called because
+        # torch wraps it (like state_dict and zero_grad) in torch._disable_dynamo, whose
+        # first call imports torch._dynamo, about 2 s, for an optimizer that is never compiled.
+        for name, default in self.defaults.items():
+            group.setdefault(name, default)
+        self.param_groups.append(group)
 
     @staticmethod
     def _activations(act: Any, p: torch.Tensor, where: str) -> torch.Tensor:
@@ -480,20 +499,25 @@ class PI2(Optimizer):
 
         The noise is remembered for :meth:`step`; a new call replaces an unused sample.
         Shape noise is constant over time within a roll-out; goal noise is per roll-out.
+        It is drawn from the optimizer's generator in the parameter's dtype (standard normal
+        times σ γ^u): a float64 model draws exactly the float64 stream of earlier versions, a
+        float32 model draws float32 normals directly (five times faster than drawing float64
+        and rounding, the same distribution, but another stream than versions before 0.2).
         """
         self._check_parameters()
         noise = []
         for group in self.param_groups:
             p = group["params"][0]
             sigma = self.current_sigma(group)
-            if bool((sigma > 0).any()):
+            if any(s > 0 for s in sigma.tolist()):
                 eps = torch.randn(
-                    (self.n_rollouts, *p.shape), generator=self._generator, dtype=torch.float64
+                    (self.n_rollouts, *p.shape), generator=self._generator, dtype=p.dtype
                 )
-                eps = eps * (sigma[:, None] if group["role"] == "shape" else sigma)
+                sigma = sigma.to(p.dtype)
+                eps = eps.mul_(sigma[:, None] if group["role"] == "shape" else sigma)
             else:
-                eps = torch.zeros((self.n_rollouts, *p.shape), dtype=torch.float64)
-            noise.append(eps.to(dtype=p.dtype, device=p.device))
+                eps = torch.zeros((self.n_rollouts, *p.shape), dtype=p.dtype)
+            noise.append(eps.to(device=p.device))
         self._pending = noise
         return noise
 
@@ -508,8 +532,10 @@ class PI2(Optimizer):
                 about as much as one roll-out, as with a simulator). :meth:`step` still takes
                 the costs of the K noisy roll-outs only.
 
-        Yields the noise (one (K, *shape) tensor per group). The parameters' own values are
-        restored on exit, also when the body raises.
+        Yields the noise (one (K, *shape) tensor per group). Inside the block the parameters
+        do not require grad (PI² costs are data, never differentiated, so a roll-out builds
+        no autograd graph); their values and ``requires_grad`` are restored on exit, also
+        when the body raises.
         """
         if self._exploring:
             raise ExplorationError("explore() is already active; nested exploration is not allowed")
@@ -519,14 +545,16 @@ class PI2(Optimizer):
         try:
             for group, eps in zip(self.param_groups, noise, strict=True):
                 p = group["params"][0]
-                saved.append((p, p.data))
+                saved.append((p, p.data, p.requires_grad))
                 if include_mean:
                     eps = torch.cat([eps, torch.zeros_like(eps[:1])])
                 p.data = p.data + eps
+                p.requires_grad_(False)
             yield noise
         finally:
-            for p, data in saved:
+            for p, data, requires_grad in saved:
                 p.data = data
+                p.requires_grad_(requires_grad)
             self._exploring = False
 
     # ------------------------------------------------------------------ update
@@ -537,6 +565,19 @@ class PI2(Optimizer):
         terminal: torch.Tensor | None = None,
     ) -> PI2Result:
         """Update θ and g from the costs of the pending sample (see the cost contract above).
+
+        The work is linear in K and forms no (K, D, T) array: per primitive the cost-to-go
+        (Eq. 7) is one cumulative sum over the (K, T) costs (kept in reversed time order, so
+        no flipped copies), the control cost one (K × B²) @ (B² × T) product
+        (:func:`~torchdmp.pi2_updates.control_terms`), the probabilities of Eq. 9 one
+        exponential of (K, T), and Eq. 10–11 one (T × K) @ (K × D·B) product
+        (:func:`~torchdmp.pi2_updates.shape_update_batched`). float64 is kept where it matters:
+        the cost-to-go sums, the probabilities and everything after the large products; the
+        two products run in the model's dtype (float32 for a float32 model). When every
+        roll-out is valid and every cost-to-go within ±1e300 (checked with one host sync),
+        the probabilities are computed directly (:func:`~torchdmp.pi2_updates.fast_eliteness`);
+        otherwise with :func:`~torchdmp.pi2_updates.eliteness_weights`, which handles invalid
+        roll-outs and costs near the float64 limit. Both agree to rounding.
 
         Returns:
             A :class:`PI2Result` with the per-roll-out costs and weights.
@@ -549,65 +590,92 @@ class PI2(Optimizer):
                 "(or call sample()) before each step"
             )
         self._check_parameters()
-        n_prims = 1 + max(g["primitive"] for g in self.param_groups)
-        device = self.param_groups[0]["params"][0].device
+        groups = self.param_groups
+        n_prims = 1 + max(g["primitive"] for g in groups)
+        device = groups[0]["params"][0].device
+        k = self.n_rollouts
         imm, term = self._parse_costs(immediate, terminal, n_prims, device)
-        valid = torch.stack(
-            [torch.isfinite(c).all(-1) for c in imm] + [torch.isfinite(term).all(-1)]
-        ).all(0)  # (K,)
-        if not bool(valid.any()):
-            raise NonFiniteError(
-                "every roll-out has a non-finite cost; no update was made (parameters unchanged)"
-            )
-        imm = [torch.where(valid[:, None], c, 0.0) for c in imm]
-        term = torch.where(valid[:, None], term, 0.0)
 
-        shape_groups = {
-            g["primitive"]: (i, g) for i, g in enumerate(self.param_groups) if g["role"] == "shape"
-        }
-        cost_to_go: list[torch.Tensor] = []
-        coefficients: dict[int, torch.Tensor] = {}
+        # --- Eq. 7: cost-to-go S of every primitive, (K, T_d) float64 in reversed time
+        shape_groups = {g["primitive"]: i for i, g in enumerate(groups) if g["role"] == "shape"}
+        shapes: dict[int, tuple[int, torch.Tensor, upd.ShapeBasis]] = {}
+        cost_to_go: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []  # (S, lo, hi)
+        constants: list[tuple[int, torch.Tensor]] = []  # (d, ½ r |θ|² (N − 1))
         for d in range(n_prims):
             control = None
             if d in shape_groups:
-                i, g = shape_groups[d]
-                act = g["activations"].to(torch.float64)
+                i = shape_groups[d]
+                g = groups[i]
+                act = g["activations"]
                 if act.shape[0] != imm[d].shape[1]:
                     raise InvalidArgumentError(
                         f"immediate costs of primitive {d} have {imm[d].shape[1]} time steps, "
                         f"but its shape group's activations have {act.shape[0]}"
                     )
-                eps = self._pending[i].to(torch.float64)
-                coefficients[d] = upd.projected_noise_coefficients(eps, act)  # (K, D, T)
+                theta = g["params"][0].detach()
+                if self._explored(g):
+                    eps = self._pending[i].to(_compute_dtype(theta.dtype))
+                    basis = self._basis(i, g, eps.dtype)
+                    shapes[d] = (i, eps, basis)
+                    if g["control_cost"] > 0:
+                        control = (theta, eps, basis, 0.5 * g["control_cost"])
                 if g["control_cost"] > 0:
-                    theta = g["params"][0].detach().to(torch.float64)
-                    control = upd.control_cost(
-                        theta, eps, act, g["control_cost"], coefficients=coefficients[d]
+                    # the part of the control cost shared by all roll-outs (Σ_{j>0} ½ r |θ|²),
+                    # left out of S (it moves no weight) and added exactly to S_0
+                    theta64 = theta.to(torch.float64).reshape(-1)
+                    constant = torch.dot(theta64, theta64) * (
+                        0.5 * g["control_cost"] * (act.shape[0] - 1)
                     )
-            cost_to_go.append(upd.cost_to_go(imm[d], term[:, d], control))  # (K, T_d)
-        # Finite costs whose sums overflow (e.g. one cost of 1e308 among several): that
-        # roll-out's cost-to-go is inf, and it counts as non-finite (weight 0) instead of
-        # poisoning the min–max normalisation of Eq. 9 for all the others.
-        totals = torch.stack([s[:, 0] for s in cost_to_go], dim=1)  # (K, D)
+                    constants.append((d, constant))
+            cost_to_go.append(upd.cost_to_go_reversed(imm[d], term[:, d], control))
+
+        totals = torch.stack([s[:, -1] for s, _, _ in cost_to_go], dim=1)  # (K, D): S_0
+        for d, constant in constants:
+            totals[:, d] += constant
+        # valid: finite S_0 (NaN or inf costs, or a cost-to-go that overflows: the sum runs
+        # from the last step, so an overflow at any step reaches S_0); every S_t of the
+        # explored primitives is checked below (by the fast path's bounds, or in full), that
+        # of the others here
+        valid = torch.isfinite(totals).all(1)
+        for d, (s, _, _) in enumerate(cost_to_go):
+            if d not in shapes:
+                valid &= torch.isfinite(s).all(1)
         summed = upd.subsequent_costs(torch.where(valid[:, None], totals, 0.0))
-        valid = valid & torch.isfinite(summed).all(1)
-        for s in cost_to_go:
-            valid = valid & torch.isfinite(s).all(1)
-        if not bool(valid.any()):
-            raise NonFiniteError(
-                "every roll-out has a non-finite cost or a cost-to-go that overflows float64; "
-                "no update was made (parameters unchanged)"
-            )
-        weights = [upd.eliteness_weights(s, self.eliteness, valid) for s in cost_to_go]
-        totals = torch.where(valid[:, None], totals, torch.inf)
-        _, _, goal_cost = STRATEGIES[self.strategy]
-        if goal_cost == "subsequent":
-            goal_costs = upd.subsequent_costs(torch.where(valid[:, None], totals, 0.0))
-            goal_w = upd.eliteness_weights(goal_costs, self.eliteness, valid)
+        valid &= torch.isfinite(summed).all(1)
+        n_valid = int(valid.sum())
+        if n_valid == 0:
+            self._raise_all_invalid(imm, term)
+        # the fast path of Eq. 9 needs all roll-outs valid and every S within ±1e300 (NaN fails)
+        fast = n_valid == k and math.isfinite(self.eliteness * 1e10)
+        if fast:
+            bounds = [totals.reshape(-1), summed.reshape(-1)]
+            bounds += [m for d in shapes for m in cost_to_go[d][1:]]
+            fast = bool(torch.cat(bounds).abs().amax() < 1e300)
+        if fast:
+            w0 = upd.eliteness_weights_fast(totals, self.eliteness)
+            goal_costs = summed
         else:
-            goal_w = torch.stack([w[:, 0] for w in weights], dim=1)
-        sigmas = tuple(self.current_sigma(g) for g in self.param_groups)
-        w0 = torch.stack([w[:, 0] for w in weights], dim=1)
+            for d in shapes:  # every S_t of the explored primitives
+                valid &= torch.isfinite(cost_to_go[d][0]).all(1)
+            summed = upd.subsequent_costs(torch.where(valid[:, None], totals, 0.0))
+            valid &= torch.isfinite(summed).all(1)
+            n_valid = int(valid.sum())
+            if n_valid == 0:
+                self._raise_all_invalid(imm, term)
+            w0 = upd.eliteness_weights(totals, self.eliteness, valid)
+            goal_costs = summed
+        if n_valid < k:
+            totals = torch.where(valid[:, None], totals, torch.inf)
+
+        # --- Eq. 14 or 20–21: probabilities of the goals
+        _, _, goal_cost = STRATEGIES[self.strategy]
+        if goal_cost != "subsequent":
+            goal_w = w0
+        elif fast:
+            goal_w = upd.eliteness_weights_fast(goal_costs, self.eliteness)
+        else:
+            goal_w = upd.eliteness_weights(goal_costs, self.eliteness, valid)
+        sigmas = tuple(self.current_sigma(g) for g in groups)
 
         def result(skipped: bool) -> PI2Result:
             return PI2Result(
@@ -616,12 +684,11 @@ class PI2(Optimizer):
                 weights=w0,
                 goal_weights=goal_w,
                 effective_sample_size=upd.effective_sample_size(w0),
-                n_invalid=int((~valid).sum()),
+                n_invalid=k - n_valid,
                 sigma=sigmas,
                 skipped=skipped,
             )
 
-        n_valid = int(valid.sum())
         if n_valid < self.min_valid:
             self._pending = None
             self._skipped += 1
@@ -634,34 +701,70 @@ class PI2(Optimizer):
             )
             return result(skipped=True)
 
-        new_values = []
-        for i, group in enumerate(self.param_groups):
-            p = group["params"][0]
+        # --- Eq. 10–12 (θ) and 15–16 / 22–23 (g)
+        updated: list[tuple[int, torch.Tensor, torch.Tensor]] = []
+        for i, group in enumerate(groups):
             if not self._explored(group):
-                new_values.append(None)
                 continue
+            p = group["params"][0]
             d = group["primitive"]
-            eps = self._pending[i].to(torch.float64)
             if group["role"] == "shape":
-                act = group["activations"].to(torch.float64)
-                delta = upd.shape_update(weights[d], eps, act, coefficients=coefficients[d])
+                _, eps, basis = shapes[d]
+                s, lo, hi = cost_to_go[d]
+                if fast:
+                    delta = upd.shape_update_fast(s, lo, hi, self.eliteness, eps, basis)
+                else:
+                    weights = upd.eliteness_weights(s, self.eliteness, valid)  # Eq. 9
+                    delta = upd.shape_update_batched(weights, eps, basis)
             else:
-                delta = upd.goal_update(goal_w[:, d], eps)
-            new = p.detach() + delta.to(p.dtype)
-            if not bool(torch.isfinite(new).all()):
-                raise NonFiniteError(
-                    f"the update of parameter group {i} ({group['role']}, primitive {d}) is not "
-                    "finite; no update was made (parameters unchanged)"
-                )
-            new_values.append(new)
-        for group, new in zip(self.param_groups, new_values, strict=True):
-            if new is not None:
-                group["params"][0].copy_(new)
+                delta = upd.goal_update(goal_w[:, d], self._pending[i].to(torch.float64))
+            updated.append((i, p, p.detach() + delta.to(p.dtype)))
+        if updated and not bool(
+            torch.isfinite(torch.cat([n.reshape(-1) for _, _, n in updated])).all()
+        ):
+            for i, _, new in updated:
+                if not bool(torch.isfinite(new).all()):
+                    group = groups[i]
+                    raise NonFiniteError(
+                        f"the update of parameter group {i} ({group['role']}, primitive "
+                        f"{group['primitive']}) is not finite; no update was made (parameters "
+                        "unchanged)"
+                    )
+        for _, p, new in updated:
+            p.copy_(new)
         self._updates += 1
         self._pending = None
         return result(skipped=False)
 
+    def _basis(self, index: int, group: dict[str, Any], dtype: torch.dtype) -> upd.ShapeBasis:
+        """The time-reversed :class:`~torchdmp.pi2_updates.ShapeBasis` of a shape group,
+        cached while its activations tensor (identity and in-place version) and dtype stay."""
+        act = group["activations"]
+        cached = self._bases.get(index)
+        if cached is not None and cached[0] is act and cached[1:3] == (act._version, dtype):
+            return cached[3]
+        basis = upd.shape_basis(act, dtype, reverse=True)
+        self._bases[index] = (act, act._version, dtype, basis)
+        return basis
+
+    @staticmethod
+    def _raise_all_invalid(imm: list[torch.Tensor], term: torch.Tensor) -> None:
+        finite = torch.isfinite(term).all(1)
+        for c in imm:
+            finite &= torch.isfinite(c).all(1)
+        if not bool(finite.any()):
+            raise NonFiniteError(
+                "every roll-out has a non-finite cost; no update was made (parameters unchanged)"
+            )
+        raise NonFiniteError(
+            "every roll-out has a non-finite cost or a cost-to-go that overflows float64; "
+            "no update was made (parameters unchanged)"
+        )
+
     def _check_parameters(self) -> None:
+        params = [g["params"][0].detach().reshape(-1) for g in self.param_groups]
+        if bool(torch.isfinite(torch.cat(params)).all()):
+            return
         for i, group in enumerate(self.param_groups):
             if not bool(torch.isfinite(group["params"][0]).all()):
                 raise NonFiniteError(
@@ -714,7 +817,7 @@ class PI2(Optimizer):
                 raise InvalidArgumentError(
                     f"terminal must have shape (K={k}, D={n_prims}), got {tuple(terminal.shape)}"
                 )
-            term = self._cost_tensor("terminal", terminal, device)
+            term = self._cost_tensor("terminal", terminal, device).to(torch.float64)
         return out, term
 
     @staticmethod
@@ -725,7 +828,7 @@ class PI2(Optimizer):
             raise InvalidArgumentError(
                 f"{name} costs are on device {c.device}, parameters on device {device}"
             )
-        return c.detach().to(torch.float64)
+        return c.detach()
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -733,7 +836,25 @@ class PI2(Optimizer):
 
         A pending (unconsumed) sample is not saved; save after :meth:`step`.
         """
-        sd = super().state_dict()
+        for pre_hook in self._optimizer_state_dict_pre_hooks.values():
+            pre_hook(self)
+        # Optimizer.state_dict's packing (parameters as indices), without its
+        # torch._disable_dynamo wrapper (see add_param_group)
+        index: dict[int, int] = {}
+        packed_groups = []
+        for group in self.param_groups:
+            packed = {key: value for key, value in group.items() if key != "params"}
+            packed["params"] = [index.setdefault(id(p), len(index)) for p in group["params"]]
+            packed_groups.append(packed)
+        state = {
+            (index[id(key)] if isinstance(key, torch.Tensor) else key): value
+            for key, value in self.state.items()
+        }
+        sd: dict[str, Any] = {"state": state, "param_groups": packed_groups}
+        for post_hook in self._optimizer_state_dict_post_hooks.values():
+            hook_result = post_hook(self, sd)
+            if hook_result is not None:
+                sd = hook_result
         sd["pi2"] = {
             "updates": self._updates,
             "skipped_steps": self._skipped,
@@ -744,6 +865,23 @@ class PI2(Optimizer):
             "min_valid": self.min_valid,
         }
         return sd
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """Reset the parameters' gradients, as :meth:`torch.optim.Optimizer.zero_grad` does
+        (PI² itself never uses them), without importing torch._dynamo (see
+        :meth:`add_param_group`)."""
+        for group in self.param_groups:
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                if set_to_none:
+                    p.grad = None
+                else:
+                    if p.grad.grad_fn is not None:
+                        p.grad.detach_()
+                    else:
+                        p.grad.requires_grad_(False)
+                    p.grad.zero_()
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         """Restore a state saved by :meth:`state_dict`; the next update equals the one an

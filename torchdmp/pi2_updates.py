@@ -6,6 +6,8 @@ Every function is batched over roll-outs and time; none loops over them in Pytho
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 
 
@@ -127,3 +129,217 @@ def subsequent_costs(total_costs: torch.Tensor) -> torch.Tensor:
 def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
     """1 / Σ_k P_k², between 1 (one roll-out dominates) and K (uniform). (K, …) → (…)."""
     return 1.0 / (weights * weights).sum(0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Linear-in-K forms used by PI2.step
+#
+# The functions above are the rules as written (and the tests hold them to loop-by-loop
+# references); the ones below give the same numbers without any (K, D, T) array. With
+# M_t ε = a_t w_t and a_{k,d,t} = w_tᵀ ε_{k,d} / (w_tᵀ w_t) (Eq. 8 for R = r I):
+#
+#   Σ_k P_{k,t} M_t ε_{k,d} = (w_tᵀ Σ_k P_{k,t} ε_{k,d}) / (w_tᵀ w_t) · w_t, so Eq. 10 needs one
+#       (D·B × K) @ (K × T) product and then only (T, D·B)-sized work;
+#   Σ_d (2 a θ_dᵀ w_t + a² w_tᵀ w_t) = Σ_{b,c} [ε_kᵀ (ε_k + 2 θ)]_{bc} w_{t,b} w_{t,c} / (w_tᵀ w_t)
+#       (the k-dependent part of |θ + M_t ε_k|² in Eq. 7), one (K × B(B+1)/2) @ (… × T) product.
+#
+# PI2.step keeps its (K, T) arrays in reversed time order (column τ is step N − 1 − τ), so
+# that the cost-to-go of Eq. 7 is one forward cumulative sum without flipped float64 copies;
+# everything else is pointwise in time and works alike on reversed arrays when the basis is
+# made with ``reverse=True``. Large K is processed in blocks of roll-outs (``rows``), so that
+# the float64 (K, T) work of a block stays in the processor's cache.
+# ---------------------------------------------------------------------------------------------
+
+#: float64 elements per block of roll-outs (1 MiB), see :func:`block_rows`
+BLOCK_ELEMENTS = 2**17
+
+
+def block_rows(n_steps: int) -> int:
+    """Roll-outs per block for (K, T) work: about 1 MiB of float64 per block."""
+    return max(16, BLOCK_ELEMENTS // max(n_steps, 1))
+
+
+class ShapeBasis(NamedTuple):
+    """Constants of Eq. 8 and 11 for one primitive, from its activations w (T, B), R = r I.
+
+    Attributes:
+        projector: (T, B) float64, w_t / (w_tᵀ w_t), zero where w_t = 0 (M_t = 0 there), so
+            that a_{k,d,t} = projector_t · ε_{k,d}.
+        outer: (T, B(B+1)/2) in the compute dtype, w_{t,b} w_{t,c} / (w_tᵀ w_t) for b ≤ c with
+            the diagonal halved: contracted with the upper triangle of a symmetrised matrix
+            F + Fᵀ it gives Σ_{b,c} F_{bc} w_{t,b} w_{t,c} / (w_tᵀ w_t), with half the products
+            of the full B² contraction.
+        average: (T, B) float64, (N − t) w_{t,j}² / Σ_i (N − i) w_{i,j}: Eq. 11 applied to
+            [δθ_t]_j = c_t w_{t,j}.
+        triu: (B(B+1)/2,) flat indices b·B + c, b ≤ c, of the upper triangle of a B × B matrix.
+    """
+
+    projector: torch.Tensor
+    outer: torch.Tensor
+    average: torch.Tensor
+    triu: torch.Tensor
+
+
+def shape_basis(
+    activations: torch.Tensor, dtype: torch.dtype | None = None, reverse: bool = False
+) -> ShapeBasis:
+    """The :class:`ShapeBasis` of activations w (T, B).
+
+    ``outer`` is in ``dtype`` (default: that of ``activations``), the dtype of the noise it
+    multiplies; the rest is float64 (it acts only on (T, D·B)-sized sums). With
+    ``reverse=True`` every (T, …) array is in reversed time order (row τ is time step
+    N − 1 − τ), as the costs of :func:`cost_to_go_reversed`; Eq. 11's weight N − i stays that
+    of the true time step i.
+    """
+    dtype = activations.dtype if dtype is None else dtype
+    w = activations.detach().to(torch.float64)
+    n, b = w.shape
+    norm = (w * w).sum(-1)  # (T,)
+    inverse = torch.where(norm > 0, 1.0 / norm.clamp_min(torch.finfo(norm.dtype).tiny), 0.0)
+    projector = w * inverse[:, None]  # (T, B)
+    time_weight = torch.arange(n, 0, -1, dtype=torch.float64, device=w.device)[:, None] * w
+    average = time_weight * w / time_weight.sum(0)  # (T, B)
+    rows, cols = torch.triu_indices(b, b, device=w.device)
+    factor = torch.where(rows == cols, 0.5, 1.0).to(torch.float64)
+    outer = projector[:, rows] * w[:, cols] * factor  # (T, B(B+1)/2)
+    if reverse:
+        projector, average, outer = projector.flip(0), average.flip(0), outer.flip(0)
+    return ShapeBasis(
+        projector=projector.contiguous(),
+        outer=outer.to(dtype).contiguous(),
+        average=average.contiguous(),
+        triu=rows * b + cols,
+    )
+
+
+def control_terms(theta: torch.Tensor, noise: torch.Tensor, basis: ShapeBasis) -> torch.Tensor:
+    """Σ_d |θ_d + M_t ε_{k,d}|² − |θ|² of Eq. 7 (R = r I): (D, B), (K, D, B) → (K, T).
+
+    The k-dependent part of the control cost ½ (θ + M_t ε)ᵀ R (θ + M_t ε) = ½ r (|θ|² + this),
+    in the dtype of ``noise`` and the time order of ``basis``. Computed as
+    Σ_{b,c} F_{k,bc} w_{t,b} w_{t,c} / (w_tᵀ w_t) with F_k = ε_kᵀ (ε_k + 2 θ) (B × B; its
+    contraction with the symmetric w wᵀ equals that of εᵀε + εᵀθ + θᵀε), so that no (K, D, T)
+    array is formed. |θ|² is left out because it is the same for every roll-out: it shifts
+    S_t alike for all k and so changes no probability of Eq. 9; PI2 adds it exactly, in
+    float64, to the costs it reports.
+    """
+    k, _, b = noise.shape
+    f = torch.bmm(noise.transpose(1, 2), torch.add(noise, theta.to(noise.dtype), alpha=2.0))
+    sym = (f + f.transpose(1, 2)).reshape(k, b * b).index_select(1, basis.triu)
+    return sym @ basis.outer.T
+
+
+def cost_to_go_reversed(
+    immediate: torch.Tensor,
+    terminal: torch.Tensor,
+    control: tuple[torch.Tensor, torch.Tensor, ShapeBasis, float] | None = None,
+    rows: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """S of Eq. 7 in reversed time order, float64, and its min and max over roll-outs.
+
+    Args:
+        immediate: (K, T) immediate costs r_i in true time order, any floating dtype.
+        terminal: (K,) terminal costs φ.
+        control: None, or (θ, ε, basis, scale) for the control cost
+            scale · :func:`control_terms` (θ, ε, basis) with a reversed ``basis``; PI2 passes
+            scale = ½ r.
+        rows: roll-outs per block (default :func:`block_rows`).
+
+    Returns:
+        (S, lo, hi): S (K, T), whose column τ is S at time step i = N − 1 − τ,
+        S_i = φ + Σ_{j ≥ i} r_j + Σ_{j > i} ctrl_j, one forward cumulative sum of
+        x_0 = r_{N−1} + φ, x_τ = r_{N−1−τ} + ctrl_{N−τ}; lo and hi (T,) its min and max over
+        roll-outs (NaN where a roll-out's S is NaN), taken while each block is in cache.
+
+    S is float64 whatever the dtype of the costs: the sums run over all T steps and Eq. 9
+    depends on differences of S between roll-outs, which a float32 sum would blur. The sum
+    runs sequentially from the last step, so it overflows exactly when a cost-to-go S_i does.
+    """
+    k, n = immediate.shape
+    rows = block_rows(n) if rows is None else rows
+    if control is not None:
+        theta, noise, basis, factor = control
+    out = torch.empty((k, n), dtype=torch.float64, device=immediate.device)
+    lo, hi = [], []
+    for a in range(0, k, rows):
+        x = out[a : a + rows]
+        x.copy_(immediate[a : a + rows].flip(-1))
+        if control is not None:
+            ctrl = control_terms(theta, noise[a : a + rows], basis).to(torch.float64)
+            x[:, 1:].add_(ctrl[:, :-1], alpha=factor)  # (same-dtype adds are the fast ones)
+        x[:, 0] += terminal[a : a + rows]
+        x.cumsum_(-1)
+        lo.append(x.amin(0))
+        hi.append(x.amax(0))
+    if len(lo) == 1:
+        return out, lo[0], hi[0]
+    return out, torch.stack(lo).amin(0), torch.stack(hi).amax(0)
+
+
+def shape_update_fast(
+    costs: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    eliteness: float,
+    noise: torch.Tensor,
+    basis: ShapeBasis,
+    rows: int | None = None,
+) -> torch.Tensor:
+    """δθ of Eq. 9–11 from the cost-to-go, for costs that are all valid and moderate.
+
+    ``costs`` (K, T) float64 with its per-step ``lo`` = min and ``hi`` = max over roll-outs
+    (as from :func:`cost_to_go_reversed`), in the time order of ``basis``; noise (K, D, B).
+    Per block of roll-outs e_{k,t} = exp(−h (S_{k,t} − lo_t) / max(hi_t − lo_t, 1e-10)) in
+    float64 (the largest e_t is exactly 1), summed to Σ_k e_{k,t} in float64, and
+    Σ_k e_{k,t} ε_k accumulated in one (D·B × K) @ (K × T) product in the dtype of ``noise``
+    (float32 for a float32 model: the noise is exact in it, and e ∈ (0, 1] is rounded once);
+    then :func:`shape_update_batched` with P = e / Σ e. Nothing can overflow when every cost
+    is within ±1e300 and h·1e10 is finite; the caller checks that, and otherwise uses
+    :func:`eliteness_weights` (which handles every case) and :func:`shape_update_batched`.
+    """
+    k, d, b = noise.shape
+    n = costs.shape[1]
+    rows = block_rows(n) if rows is None else rows
+    scale = (hi - lo).clamp_min_(1e-10).reciprocal_().mul_(-eliteness)
+    flat = noise.reshape(k, d * b)
+    sums = torch.zeros(n, dtype=torch.float64, device=costs.device)
+    weighted = torch.zeros((d * b, n), dtype=noise.dtype, device=costs.device)
+    for a in range(0, k, rows):
+        e = (costs[a : a + rows] - lo).mul_(scale).exp_()
+        sums += e.sum(0)
+        weighted.addmm_(flat[a : a + rows].T, e.to(noise.dtype))
+    return _shape_update_from_sums(weighted.T.to(torch.float64) / sums[:, None], basis, d, b)
+
+
+def shape_update_batched(
+    weights: torch.Tensor, noise: torch.Tensor, basis: ShapeBasis
+) -> torch.Tensor:
+    """δθ of Eq. 10–11 without (K, D, T) arrays: (K, T), (K, D, B) → (D, B), float64.
+
+    ``weights`` are the probabilities P_{k,t} of Eq. 9, in the time order of ``basis``. The
+    one large product Σ_k P_{k,t} ε_k, (T × K) @ (K × D·B), runs in the dtype of ``noise``
+    (float32 for a float32 model; P ∈ [0, 1] is rounded once); the rest in float64.
+    """
+    k, d, b = noise.shape
+    sums = (weights.T.to(noise.dtype) @ noise.reshape(k, d * b)).to(torch.float64)
+    return _shape_update_from_sums(sums, basis, d, b)
+
+
+def _shape_update_from_sums(sums: torch.Tensor, basis: ShapeBasis, d: int, b: int) -> torch.Tensor:
+    """Eq. 10–11 from Σ_k P_{k,t} ε_k (T, D·B): c_{t,d} = projector_t · Σ_k P ε_{k,d}, so that
+    δθ_t = c_t w_t, then δθ_{d,j} = Σ_t c_{t,d} average_{t,j} (D, B)."""
+    coeff = (sums.reshape(-1, d, b) * basis.projector[:, None, :]).sum(-1)  # (T, D)
+    return coeff.T @ basis.average
+
+
+def eliteness_weights_fast(costs: torch.Tensor, eliteness: float) -> torch.Tensor:
+    """Eq. 9 as :func:`eliteness_weights`, for costs that are all valid and within ±1e300.
+
+    P_k = e_k / Σ_l e_l with e_k = exp(−h (S_k − min S) / max(max S − min S, 1e-10)): fewer
+    operations, no masking and no overflow guard (the caller checks the bounds, under which
+    nothing overflows when h·1e10 is finite). ``costs`` (K, …) → (K, …), in its dtype.
+    """
+    lo = costs.amin(0)
+    scale = (costs.amax(0) - lo).clamp_min_(1e-10).reciprocal_().mul_(-eliteness)
+    e = (costs - lo).mul_(scale).exp_()
+    return e / e.sum(0)
