@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import io
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 
+import torchdmp.pi2
 from torchdmp import DMP, PI2, DMPSequence
+from torchdmp import pi2_updates as upd
 from torchdmp.exceptions import ExplorationError, InvalidArgumentError, NonFiniteError
 
 F64 = torch.float64
@@ -249,3 +253,140 @@ def test_explore_can_include_the_noise_free_policy() -> None:
         out = dmp()
     opt.step(out.velocities[:4].pow(2).sum(-1))
     assert opt.updates == 1
+
+
+# ------------------------------------------------------------------ the step against Eq. 7–23
+def literal_update(theta, noise, goal_noise, act, imm, term, r, h=10.0):
+    """One PI² update of one DMP (strategy "hierarchical", one primitive) loop by loop with
+    the full matrices M_i of Eq. 8: (δθ, δg, S_0)."""
+    k_, d_, b_ = noise.shape
+    n = act.shape[0]
+    m = [np.outer(w, w) / (w @ w) if w @ w > 0 else np.zeros((b_, b_)) for w in act]
+    ctrl = np.array(
+        [
+            [
+                sum(
+                    0.5 * r * (theta[d] + m[i] @ noise[k, d]) @ (theta[d] + m[i] @ noise[k, d])
+                    for d in range(d_)
+                )
+                for i in range(n)
+            ]
+            for k in range(k_)
+        ]
+    )
+    s = np.array(
+        [[term[k] + imm[k, i:].sum() + ctrl[k, i + 1 :].sum() for i in range(n)] for k in range(k_)]
+    )  # Eq. 7
+    p = np.stack([hand_eliteness(s[:, i], h) for i in range(n)], 1)  # Eq. 9
+    delta = np.zeros((d_, b_))
+    for d in range(d_):
+        per_step = [sum(p[k, i] * m[i] @ noise[k, d] for k in range(k_)) for i in range(n)]  # (10)
+        for j in range(b_):
+            num = sum((n - i) * act[i, j] * per_step[i][j] for i in range(n))
+            den = sum((n - i) * act[i, j] for i in range(n))
+            delta[d, j] = num / den  # Eq. 11
+    goal_delta = hand_eliteness(s[:, 0], h) @ goal_noise  # Eq. 20–22 with D = 1
+    return delta, goal_delta, s[:, 0]
+
+
+def step_once(dtype: torch.dtype, k: int, r: float) -> tuple:
+    """One step of a 2-D DMP: (dmp, [θ, g] before, [ε^θ, ε^g], immediate, terminal, result)."""
+    dmp = DMP(2, 4, duration=0.2, start=[0.0, 0.0], goal=[1.0, 1.0], dtype=dtype)
+    with torch.no_grad():
+        dmp.theta.copy_(torch.tensor([[5.0, -3.0, 2.0, 1.0], [0.0, 4.0, -6.0, 2.0]]))
+    before = [dmp.theta.detach().clone(), dmp.goal.detach().clone()]
+    opt = PI2(dmp.pi2_groups(3.0, 0.05), n_rollouts=k, control_cost=r, seed=5)
+    with opt.explore() as noise:
+        out = dmp()
+    imm = (out.positions - 0.7).pow(2).sum(-1) + 1e-3 * out.accelerations.pow(2).sum(-1)
+    term = torch.linspace(0.0, 1.0, k, dtype=dtype)
+    result = opt.step(imm, term)
+    return dmp, before, [e.detach().clone() for e in noise], imm.detach(), term, result
+
+
+@pytest.mark.parametrize("path", ["fast", "general", "blocks"])
+def test_step_matches_a_literal_implementation_of_eq_7_to_23(path, monkeypatch) -> None:
+    """The fast path (all valid), the general one (as with invalid or huge costs) and the
+    blocked one (large K) all give the update of the loop-by-loop formulas (float64)."""
+    if path == "general":
+        monkeypatch.setattr(torchdmp.pi2, "FAST_PATH_BOUND", 0.0)
+    if path == "blocks":
+        monkeypatch.setattr(upd, "BLOCK_ELEMENTS", 1)  # blocks of 16 roll-outs
+    k, r = 40, 1e-2
+    dmp, (theta, goal), (eps, eps_g), imm, term, result = step_once(F64, k, r)
+    act = dmp.activations.numpy()
+    assert (act.sum(1) == 0).any()  # with a settling phase (M_t = 0)
+    delta, goal_delta, s0 = literal_update(
+        theta.numpy(), eps.numpy(), eps_g.numpy(), act, imm.numpy(), term.numpy(), r
+    )
+    np.testing.assert_allclose(result.costs[:, 0].numpy(), s0, rtol=1e-12)
+    np.testing.assert_allclose((dmp.theta.detach() - theta).numpy(), delta, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose((dmp.goal.detach() - goal).numpy(), goal_delta, rtol=1e-9)
+    assert not result.skipped and result.n_invalid == 0
+
+
+def test_a_float32_step_agrees_with_the_float64_literal_update() -> None:
+    """float32 model: its noise, in float32, is exact in float64; the step's two large
+    products in float32 keep the update within 1e-5 (relative to its largest entry)."""
+    k, r = 40, 1e-2
+    dmp, (theta, goal), (eps, eps_g), imm, term, result = step_once(torch.float32, k, r)
+    f = lambda x: x.to(F64).numpy()  # noqa: E731
+    delta, goal_delta, s0 = literal_update(
+        f(theta), f(eps), f(eps_g), f(dmp.activations), f(imm), f(term), r
+    )
+    assert result.costs.dtype == F64
+    np.testing.assert_allclose(result.costs[:, 0].numpy(), s0, rtol=1e-6)
+    got = f(dmp.theta.detach()) - f(theta)
+    assert np.abs(got - delta).max() <= 1e-5 * np.abs(delta).max() + 1e-6
+    np.testing.assert_allclose(f(dmp.goal.detach()) - f(goal), goal_delta, rtol=1e-4, atol=1e-7)
+
+
+def test_explore_builds_no_autograd_graph() -> None:
+    dmp = DMP(2, 3, start=[0.0, 0.0], goal=[1.0, 1.0])
+    frozen = DMP(2, 3, start=[0.0, 0.0], goal=[1.0, 1.0])
+    frozen.goal.requires_grad_(False)
+    opt = PI2(dmp.pi2_groups(1.0, 0.1) + frozen.pi2_groups(1.0, 0.1, primitive=1), n_rollouts=3)
+    with opt.explore():
+        assert not dmp.theta.requires_grad and not dmp.goal.requires_grad
+        out = dmp()
+        assert not out.positions.requires_grad and out.positions.grad_fn is None
+        frozen()
+    assert dmp.theta.requires_grad and dmp.goal.requires_grad  # restored
+    assert frozen.theta.requires_grad and not frozen.goal.requires_grad  # each as it was
+    dmp().positions.sum().backward()  # gradients still work outside explore()
+    assert dmp.theta.grad is not None
+    opt.zero_grad()
+    assert dmp.theta.grad is None
+
+
+def test_pi2_does_not_import_torch_dynamo() -> None:
+    """torch.optim's add_param_group, state_dict and zero_grad import torch._dynamo (~2 s)
+    on first use; PI2 implements them without it."""
+    code = (
+        "import sys, io, torch\n"
+        "from torchdmp import DMP, PI2\n"
+        "before = 'torch._dynamo' in sys.modules\n"
+        "dmp = DMP(2, 3, start=[0.0, 0.0], goal=[1.0, 1.0])\n"
+        "opt = PI2(dmp.pi2_groups(1.0, 0.1), n_rollouts=3, seed=0)\n"
+        "with opt.explore():\n"
+        "    out = dmp()\n"
+        "opt.step((out.positions ** 2).sum(-1))\n"
+        "opt.zero_grad()\n"
+        "opt.load_state_dict(opt.state_dict())\n"
+        "print(before, 'torch._dynamo' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    before, after = done.stdout.split()
+    assert before == "True" or after == "False", done.stdout
+
+
+def test_state_dict_is_that_of_torch_optim_with_hooks() -> None:
+    dmp = DMP(2, 3, start=[0.0, 0.0], goal=[1.0, 1.0])
+    opt = PI2(dmp.pi2_groups(1.0, 0.1), n_rollouts=3, seed=0)
+    seen = []
+    opt.register_state_dict_pre_hook(lambda o: seen.append("pre"))
+    opt.register_state_dict_post_hook(lambda o, sd: seen.append("post"))
+    sd = opt.state_dict()
+    assert seen == ["pre", "post"]
+    assert sd["state"] == {} and [g["params"] for g in sd["param_groups"]] == [[0], [1]]
+    assert sd["param_groups"][0]["decay"] == 1.0 and "pi2" in sd

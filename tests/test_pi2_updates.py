@@ -146,3 +146,140 @@ def test_subsequent_costs() -> None:
     torch.testing.assert_close(
         upd.subsequent_costs(totals), torch.tensor([[7.0, 6.0, 4.0], [4.0, 1.0, 1.0]], dtype=F64)
     )
+
+
+# ------------------------------------------------------------------ linear-in-K forms of PI2.step
+def reference_control_cost(theta, noise, act, r):
+    """½ (θ + M_i ε_k)ᵀ R (θ + M_i ε_k) of Eq. 7 summed over dims, with the full matrices M_i."""
+    k_, d_, b_ = noise.shape
+    out = np.zeros((k_, act.shape[0]))
+    for k in range(k_):
+        for i in range(act.shape[0]):
+            w = act[i]
+            m = np.outer(w, w) / (w @ w) if w @ w > 0 else np.zeros((b_, b_))
+            out[k, i] = sum(
+                0.5 * r * (theta[d] + m @ noise[k, d]) @ (theta[d] + m @ noise[k, d])
+                for d in range(d_)
+            )
+    return out
+
+
+def reference_cost_to_go(imm, term, ctrl):
+    """S_i = φ + Σ_{j≥i} r_j + Σ_{j>i} ctrl_j of Eq. 7, loop by loop."""
+    k_, n = imm.shape
+    s = np.zeros((k_, n))
+    for k in range(k_):
+        for i in range(n):
+            s[k, i] = term[k] + imm[k, i:].sum() + ctrl[k, i + 1 :].sum()
+    return s
+
+
+def random_problem(seed: int, k: int = 7, t: int = 16, d: int = 3, b: int = 5):
+    rng = np.random.default_rng(seed)
+    act = rng.uniform(0.01, 1.0, (t, b))
+    act[-3:] = 0.0  # a settling phase: no active kernel
+    return (
+        act,
+        rng.normal(scale=3.0, size=(d, b)),  # θ
+        rng.normal(size=(k, d, b)),  # ε
+        rng.uniform(0.0, 2.0, (k, t)),  # immediate costs
+        rng.uniform(0.0, 5.0, k),  # terminal costs
+    )
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_control_terms_match_the_literal_control_cost(reverse: bool) -> None:
+    act, theta, noise, _, _ = random_problem(0)
+    basis = upd.shape_basis(torch.from_numpy(act), reverse=reverse)
+    q = upd.control_terms(torch.from_numpy(theta), torch.from_numpy(noise), basis)
+    got = (0.5 * 0.3 * ((theta**2).sum() + q)).numpy()
+    expected = reference_control_cost(theta, noise, act, 0.3)
+    np.testing.assert_allclose(got, expected[:, ::-1] if reverse else expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("rows", [2, 3, 100])
+def test_cost_to_go_reversed_matches_eq_7_in_any_blocks(rows: int) -> None:
+    """S in reversed time, up to the roll-out-independent ½ r |θ|² per step, and its per-step
+    min and max, whatever the blocks of roll-outs."""
+    act, theta, noise, imm, term = random_problem(1)
+    r = 0.3
+    t = act.shape[0]
+    basis = upd.shape_basis(torch.from_numpy(act), reverse=True)
+    control = (torch.from_numpy(theta), torch.from_numpy(noise), basis, 0.5 * r)
+    s, lo, hi = upd.cost_to_go_reversed(
+        torch.from_numpy(imm), torch.from_numpy(term), control, rows=rows
+    )
+    constant = 0.5 * r * (theta**2).sum() * np.arange(t - 1, -1, -1)  # Σ_{j>i} ½ r |θ|²
+    expected = reference_cost_to_go(imm, term, reference_control_cost(theta, noise, act, r))
+    got = s.numpy()[:, ::-1] + constant
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+    torch.testing.assert_close(lo, s.amin(0), rtol=0, atol=0)
+    torch.testing.assert_close(hi, s.amax(0), rtol=0, atol=0)
+    # float32 costs are summed in float64
+    s32, _, _ = upd.cost_to_go_reversed(torch.from_numpy(imm).float(), torch.from_numpy(term))
+    assert s32.dtype == F64
+    np.testing.assert_allclose(
+        s32.numpy()[:, ::-1],
+        reference_cost_to_go(imm.astype(np.float32).astype(np.float64), term, 0 * imm),
+        rtol=1e-12,
+    )
+
+
+@pytest.mark.parametrize("rows", [2, 5, 100])
+def test_fast_and_batched_shape_updates_match_the_loops(rows: int) -> None:
+    """Eq. 9–11 from the reversed cost-to-go: the fast path (unnormalised exponentials, in
+    blocks of roll-outs) and the batched form (probabilities of eliteness_weights) both equal
+    the loop-by-loop reference."""
+    act, _, noise, imm, term = random_problem(2, k=9)
+    basis = upd.shape_basis(torch.from_numpy(act), reverse=True)
+    s, lo, hi = upd.cost_to_go_reversed(torch.from_numpy(imm), torch.from_numpy(term))
+    weights = upd.eliteness_weights(s, 10.0)  # reversed time, as s
+    expected = reference_shape_update(weights.numpy()[:, ::-1], noise, act)
+    fast = upd.shape_update_fast(s, lo, hi, 10.0, torch.from_numpy(noise), basis, rows=rows)
+    batched = upd.shape_update_batched(weights, torch.from_numpy(noise), basis)
+    np.testing.assert_allclose(fast.numpy(), expected, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(batched.numpy(), expected, rtol=1e-10, atol=1e-13)
+    # forward time order gives the same
+    forward = upd.shape_update_batched(
+        weights.flip(1), torch.from_numpy(noise), upd.shape_basis(torch.from_numpy(act))
+    )
+    np.testing.assert_allclose(forward.numpy(), expected, rtol=1e-10, atol=1e-13)
+
+
+def test_float32_shape_update_agrees_with_float64() -> None:
+    """The two large products in float32 (a float32 model) stay within 1e-5 of the update's
+    scale of the float64 result; the cost-to-go is float64 either way."""
+    rng = np.random.default_rng(3)
+    k, t, d, b = 1000, 300, 7, 10
+    act = np.exp(-((np.linspace(0, 1, t)[:, None] - np.linspace(0, 1, b)) ** 2) * 50)
+    theta = rng.normal(scale=10.0, size=(d, b))
+    noise = rng.normal(size=(k, d, b)).astype(np.float32)  # float32 noise, exact in float64
+    imm = rng.uniform(0.0, 1.0, (k, t)).astype(np.float32)
+    term = torch.zeros(k, dtype=F64)
+    out = {}
+    for dtype in (torch.float32, F64):
+        basis = upd.shape_basis(torch.from_numpy(act), dtype, reverse=True)
+        eps = torch.from_numpy(noise).to(dtype)
+        control = (torch.from_numpy(theta).to(dtype), eps, basis, 0.5e-3)
+        s, lo, hi = upd.cost_to_go_reversed(torch.from_numpy(imm), term, control)
+        out[dtype] = (s, upd.shape_update_fast(s, lo, hi, 10.0, eps, basis))
+    s32, d32 = out[torch.float32]
+    s64, d64 = out[F64]
+    torch.testing.assert_close(s32, s64, rtol=1e-6, atol=0)
+    assert float((d32 - d64).abs().max()) <= 1e-5 * float(d64.abs().max())
+
+
+def test_eliteness_weights_fast_equals_the_general_form() -> None:
+    gen = torch.Generator().manual_seed(4)
+    for scale in (1e-12, 1.0, 1e6, 1e290):
+        costs = scale * torch.randn(16, 3, 40, generator=gen, dtype=F64).exp()
+        torch.testing.assert_close(
+            upd.eliteness_weights_fast(costs, 10.0),
+            upd.eliteness_weights(costs, 10.0),
+            rtol=1e-12,
+            atol=1e-300,
+        )
+    equal = torch.full((5, 2), 3.0, dtype=F64)
+    torch.testing.assert_close(
+        upd.eliteness_weights_fast(equal, 10.0), torch.full((5, 2), 0.2, dtype=F64)
+    )

@@ -381,3 +381,35 @@ def test_eliteness_weights_are_unchanged_bit_for_bit_and_cannot_overflow() -> No
     weights = upd.eliteness_weights(costs, 10.0)
     assert bool(torch.isfinite(_weights_before(costs, 10.0)).all()) is False  # the defect
     torch.testing.assert_close(weights, _weights_before(costs / 1e300, 10.0), atol=1e-15, rtol=0)
+
+
+# ------------------------------------------------------------------ cached bases
+def test_new_or_changed_activations_are_used_by_the_next_step() -> None:
+    """PI2 caches the basis constants of each shape group; replacing the group's activations
+    or changing them in place invalidates the cache."""
+
+    def run(between) -> torch.Tensor:
+        dmp = DMP(2, 4, duration=0.2, start=[0.0, 0.0], goal=[1.0, 1.0], dtype=F64)
+        opt = PI2(dmp.pi2_groups(1.0, 0.0), n_rollouts=4, strategy="shape", seed=0)
+        group = opt.param_groups[0]
+        group["activations"] = group["activations"].clone()  # not shared with the DMP
+        with opt.explore():
+            out = dmp()
+        opt.step((out.positions**2).sum(-1))  # fills the cache
+        between(group)
+        with opt.explore():
+            out = dmp()
+        opt.step((out.positions**2).sum(-1))
+        return dmp.theta.detach().clone()
+
+    def replace(group: dict) -> None:
+        group["activations"] = group["activations"].flip(0).clone()
+
+    def in_place(group: dict) -> None:
+        act = group["activations"]
+        act.copy_(act.flip(0))
+
+    unchanged = run(lambda group: None)
+    replaced = run(replace)
+    assert not torch.equal(unchanged, replaced)
+    assert torch.equal(run(in_place), replaced)

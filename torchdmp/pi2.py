@@ -32,6 +32,10 @@ STRATEGIES: dict[str, tuple[bool, bool, str]] = {
     "hierarchical": (True, True, "subsequent"),
 }
 
+#: PI2.step takes the fast path of Eq. 9 (upd.eliteness_weights_fast, upd.shape_update_fast)
+#: when every cost-to-go is within ±FAST_PATH_BOUND (all finite); otherwise the general one
+FAST_PATH_BOUND = 1e300
+
 #: keys a PI2 parameter group may hold
 GROUP_KEYS = ("params", "role", "primitive", "sigma", "activations", "decay", "control_cost")
 
@@ -239,6 +243,7 @@ class PI2(Optimizer):
         self._updates = 0
         self._skipped = 0
         self._pending: list[torch.Tensor] | None = None
+        self._pending_sigma: tuple[torch.Tensor, ...] = ()  # σ γ^u of the pending sample
         self._exploring = False
         # per shape group: (activations, their version, dtype, time-reversed ShapeBasis)
         self._bases: dict[int, tuple[torch.Tensor, int, torch.dtype, upd.ShapeBasis]] = {}
@@ -506,9 +511,11 @@ class PI2(Optimizer):
         """
         self._check_parameters()
         noise = []
+        sigmas = []
         for group in self.param_groups:
             p = group["params"][0]
             sigma = self.current_sigma(group)
+            sigmas.append(sigma)
             if any(s > 0 for s in sigma.tolist()):
                 eps = torch.randn(
                     (self.n_rollouts, *p.shape), generator=self._generator, dtype=p.dtype
@@ -519,6 +526,7 @@ class PI2(Optimizer):
                 eps = torch.zeros((self.n_rollouts, *p.shape), dtype=p.dtype)
             noise.append(eps.to(device=p.device))
         self._pending = noise
+        self._pending_sigma = tuple(sigmas)
         return noise
 
     @contextmanager
@@ -632,50 +640,41 @@ class PI2(Optimizer):
         totals = torch.stack([s[:, -1] for s, _, _ in cost_to_go], dim=1)  # (K, D): S_0
         for d, constant in constants:
             totals[:, d] += constant
-        # valid: finite S_0 (NaN or inf costs, or a cost-to-go that overflows: the sum runs
-        # from the last step, so an overflow at any step reaches S_0); every S_t of the
-        # explored primitives is checked below (by the fast path's bounds, or in full), that
-        # of the others here
-        valid = torch.isfinite(totals).all(1)
-        for d, (s, _, _) in enumerate(cost_to_go):
-            if d not in shapes:
-                valid &= torch.isfinite(s).all(1)
-        summed = upd.subsequent_costs(torch.where(valid[:, None], totals, 0.0))
-        valid &= torch.isfinite(summed).all(1)
-        n_valid = int(valid.sum())
-        if n_valid == 0:
-            self._raise_all_invalid(imm, term)
-        # the fast path of Eq. 9 needs all roll-outs valid and every S within ±1e300 (NaN fails)
-        fast = n_valid == k and math.isfinite(self.eliteness * 1e10)
+        hierarchical = STRATEGIES[self.strategy][2] == "subsequent"
+        # Fast path, decided by one host sync: when every S_t of every primitive (its min and
+        # max over roll-outs) and every S_0 lies within ±1e300 (not so for NaN or inf), all
+        # roll-outs are valid and nothing in Eq. 9 can overflow.
+        bounds = [m for _, lo, hi in cost_to_go for m in (lo, hi)] + [totals.reshape(-1)]
+        fast = math.isfinite(self.eliteness * 1e10) and bool(
+            torch.cat(bounds).abs().amax() < FAST_PATH_BOUND
+        )
+        valid: torch.Tensor | None = None
         if fast:
-            bounds = [totals.reshape(-1), summed.reshape(-1)]
-            bounds += [m for d in shapes for m in cost_to_go[d][1:]]
-            fast = bool(torch.cat(bounds).abs().amax() < 1e300)
-        if fast:
-            w0 = upd.eliteness_weights_fast(totals, self.eliteness)
-            goal_costs = summed
+            n_valid = k
+            if hierarchical:  # Eq. 14 and 20–21 in one call
+                both = torch.cat([totals, upd.subsequent_costs(totals)], dim=1)
+                w0, goal_w = upd.eliteness_weights_fast(both, self.eliteness).split(n_prims, 1)
+            else:
+                w0 = goal_w = upd.eliteness_weights_fast(totals, self.eliteness)
         else:
-            for d in shapes:  # every S_t of the explored primitives
-                valid &= torch.isfinite(cost_to_go[d][0]).all(1)
+            # valid: finite S at every step (NaN or inf costs, or a cost-to-go that overflows)
+            # and a finite sum over the primitives (Eq. 20); the others get weight 0
+            valid = torch.isfinite(totals).all(1)
+            for s, _, _ in cost_to_go:
+                valid &= torch.isfinite(s).all(1)
             summed = upd.subsequent_costs(torch.where(valid[:, None], totals, 0.0))
             valid &= torch.isfinite(summed).all(1)
             n_valid = int(valid.sum())
             if n_valid == 0:
                 self._raise_all_invalid(imm, term)
-            w0 = upd.eliteness_weights(totals, self.eliteness, valid)
-            goal_costs = summed
-        if n_valid < k:
-            totals = torch.where(valid[:, None], totals, torch.inf)
-
-        # --- Eq. 14 or 20–21: probabilities of the goals
-        _, _, goal_cost = STRATEGIES[self.strategy]
-        if goal_cost != "subsequent":
-            goal_w = w0
-        elif fast:
-            goal_w = upd.eliteness_weights_fast(goal_costs, self.eliteness)
-        else:
-            goal_w = upd.eliteness_weights(goal_costs, self.eliteness, valid)
-        sigmas = tuple(self.current_sigma(g) for g in groups)
+            w0 = upd.eliteness_weights(totals, self.eliteness, valid)  # Eq. 9 at t = 0, Eq. 14
+            if hierarchical:
+                goal_w = upd.eliteness_weights(summed, self.eliteness, valid)  # Eq. 20–21
+            else:
+                goal_w = w0
+            if n_valid < k:
+                totals = torch.where(valid[:, None], totals, torch.inf)
+        sigmas = self._pending_sigma
 
         def result(skipped: bool) -> PI2Result:
             return PI2Result(

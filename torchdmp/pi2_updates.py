@@ -302,12 +302,17 @@ def shape_update_fast(
     rows = block_rows(n) if rows is None else rows
     scale = (hi - lo).clamp_min_(1e-10).reciprocal_().mul_(-eliteness)
     flat = noise.reshape(k, d * b)
-    sums = torch.zeros(n, dtype=torch.float64, device=costs.device)
-    weighted = torch.zeros((d * b, n), dtype=noise.dtype, device=costs.device)
-    for a in range(0, k, rows):
-        e = (costs[a : a + rows] - lo).mul_(scale).exp_()
-        sums += e.sum(0)
-        weighted.addmm_(flat[a : a + rows].T, e.to(noise.dtype))
+    if k <= rows:
+        e = (costs - lo).mul_(scale).exp_()
+        sums = e.sum(0)
+        weighted = flat.T @ e.to(noise.dtype)
+    else:
+        sums = torch.zeros(n, dtype=torch.float64, device=costs.device)
+        weighted = torch.zeros((d * b, n), dtype=noise.dtype, device=costs.device)
+        for a in range(0, k, rows):
+            e = (costs[a : a + rows] - lo).mul_(scale).exp_()
+            sums += e.sum(0)
+            weighted.addmm_(flat[a : a + rows].T, e.to(noise.dtype))
     return _shape_update_from_sums(weighted.T.to(torch.float64) / sums[:, None], basis, d, b)
 
 
