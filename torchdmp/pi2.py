@@ -507,7 +507,8 @@ class PI2(Optimizer):
         It is drawn from the optimizer's generator in the parameter's dtype (standard normal
         times σ γ^u): a float64 model draws exactly the float64 stream of earlier versions, a
         float32 model draws float32 normals directly (five times faster than drawing float64
-        and rounding, the same distribution, but another stream than versions before 0.2).
+        and rounding, the same distribution, but another stream than earlier versions, which
+        drew float64 and rounded).
         """
         self._check_parameters()
         noise = []

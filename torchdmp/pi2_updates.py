@@ -259,11 +259,16 @@ def cost_to_go_reversed(
     rows = block_rows(n) if rows is None else rows
     if control is not None:
         theta, noise, basis, factor = control
-    out = torch.empty((k, n), dtype=torch.float64, device=immediate.device)
+    one_block = k <= rows
+    out = None if one_block else torch.empty((k, n), dtype=torch.float64, device=immediate.device)
     lo, hi = [], []
     for a in range(0, k, rows):
-        x = out[a : a + rows]
-        x.copy_(immediate[a : a + rows].flip(-1))
+        if one_block:  # flip gives a new tensor: to() returns it or a float64 copy
+            x = immediate.flip(-1).to(torch.float64)
+            out = x
+        else:
+            x = out[a : a + rows]
+            x.copy_(immediate[a : a + rows].flip(-1))
         if control is not None:
             ctrl = control_terms(theta, noise[a : a + rows], basis).to(torch.float64)
             x[:, 1:].add_(ctrl[:, :-1], alpha=factor)  # (same-dtype adds are the fast ones)
@@ -313,7 +318,7 @@ def shape_update_fast(
             e = (costs[a : a + rows] - lo).mul_(scale).exp_()
             sums += e.sum(0)
             weighted.addmm_(flat[a : a + rows].T, e.to(noise.dtype))
-    return _shape_update_from_sums(weighted.T.to(torch.float64) / sums[:, None], basis, d, b)
+    return _shape_update_from_sums(weighted, basis, d, b, sums)
 
 
 def shape_update_batched(
@@ -326,15 +331,24 @@ def shape_update_batched(
     (float32 for a float32 model; P ∈ [0, 1] is rounded once); the rest in float64.
     """
     k, d, b = noise.shape
-    sums = (weights.T.to(noise.dtype) @ noise.reshape(k, d * b)).to(torch.float64)
-    return _shape_update_from_sums(sums, basis, d, b)
+    weighted = noise.reshape(k, d * b).T @ weights.to(noise.dtype)  # (D·B, T)
+    return _shape_update_from_sums(weighted, basis, d, b)
 
 
-def _shape_update_from_sums(sums: torch.Tensor, basis: ShapeBasis, d: int, b: int) -> torch.Tensor:
-    """Eq. 10–11 from Σ_k P_{k,t} ε_k (T, D·B): c_{t,d} = projector_t · Σ_k P ε_{k,d}, so that
-    δθ_t = c_t w_t, then δθ_{d,j} = Σ_t c_{t,d} average_{t,j} (D, B)."""
-    coeff = (sums.reshape(-1, d, b) * basis.projector[:, None, :]).sum(-1)  # (T, D)
-    return coeff.T @ basis.average
+def _shape_update_from_sums(
+    weighted: torch.Tensor,
+    basis: ShapeBasis,
+    d: int,
+    b: int,
+    sums: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Eq. 10–11 from Σ_k e_{k,t} ε_k (D·B, T), in float64: c_{d,t} = projector_t · Σ_k P ε_{k,d}
+    (P = e / sums, or e itself), so that δθ_t = c_t w_t; then δθ_{d,j} = Σ_t c_{d,t}
+    average_{t,j} (D, B)."""
+    coeff = (weighted.to(torch.float64).reshape(d, b, -1) * basis.projector.T).sum(1)  # (D, T)
+    if sums is not None:
+        coeff = coeff / sums
+    return coeff @ basis.average
 
 
 def eliteness_weights_fast(costs: torch.Tensor, eliteness: float) -> torch.Tensor:
