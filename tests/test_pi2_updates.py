@@ -265,7 +265,7 @@ def test_float32_shape_update_agrees_with_float64() -> None:
         out[dtype] = (s, upd.shape_update_fast(s, lo, hi, 10.0, eps, basis))
     s32, d32 = out[torch.float32]
     s64, d64 = out[F64]
-    torch.testing.assert_close(s32, s64, rtol=1e-6, atol=0)
+    torch.testing.assert_close(s32, s64, rtol=1e-5, atol=0)  # float32 control terms
     assert float((d32 - d64).abs().max()) <= 1e-5 * float(d64.abs().max())
 
 

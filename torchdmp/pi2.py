@@ -575,18 +575,28 @@ class PI2(Optimizer):
     ) -> PI2Result:
         """Update θ and g from the costs of the pending sample (see the cost contract above).
 
-        The work is linear in K and forms no (K, D, T) array: per primitive the cost-to-go
-        (Eq. 7) is one cumulative sum over the (K, T) costs (kept in reversed time order, so
-        no flipped copies), the control cost one (K × B²) @ (B² × T) product
-        (:func:`~torchdmp.pi2_updates.control_terms`), the probabilities of Eq. 9 one
-        exponential of (K, T), and Eq. 10–11 one (T × K) @ (K × D·B) product
-        (:func:`~torchdmp.pi2_updates.shape_update_batched`). float64 is kept where it matters:
-        the cost-to-go sums, the probabilities and everything after the large products; the
-        two products run in the model's dtype (float32 for a float32 model). When every
-        roll-out is valid and every cost-to-go within ±1e300 (checked with one host sync),
-        the probabilities are computed directly (:func:`~torchdmp.pi2_updates.fast_eliteness`);
-        otherwise with :func:`~torchdmp.pi2_updates.eliteness_weights`, which handles invalid
-        roll-outs and costs near the float64 limit. Both agree to rounding.
+        The work is linear in K and forms no (K, D, T) array. Per primitive: the cost-to-go
+        of Eq. 7 is one float64 cumulative sum over the (K, T) costs, kept in reversed time
+        order so that no flipped float64 copies are made
+        (:func:`~torchdmp.pi2_updates.cost_to_go_reversed`); its control cost is one
+        (K × B(B+1)/2) @ (B(B+1)/2 × T) product (:func:`~torchdmp.pi2_updates.control_terms`;
+        the part ½ r |θ|² shared by all roll-outs is added exactly to the reported S_0); the
+        probabilities of Eq. 9 are one float64 exponential of (K, T), and Eq. 10–11 one
+        (D·B × K) @ (K × T) product (:func:`~torchdmp.pi2_updates.shape_update_fast`). Large
+        K is processed in blocks of roll-outs, so that each block's float64 work stays in
+        cache. float64 is kept where it matters numerically: the cost-to-go sums (over T
+        steps, whose differences between roll-outs set the weights), the exponentials and
+        their sums, and the (T, D·B)-sized work after the products; the two large products
+        run in the model's dtype (float32 for a float32 model: the noise is exact in it, the
+        weights in [0, 1] are rounded by at most 6e-8 relative, the control cost's
+        roll-out-dependent part to about 1e-6 relative, and the updates agree with float64
+        ones to about 1e-7 of their size; the tests hold them to 1e-5).
+
+        One host sync decides the path: when every cost-to-go lies within ±1e300 (so every
+        roll-out is valid and nothing overflows), Eq. 9 is computed directly
+        (:func:`~torchdmp.pi2_updates.eliteness_weights_fast`); otherwise with
+        :func:`~torchdmp.pi2_updates.eliteness_weights`, which gives invalid roll-outs weight
+        0 and handles costs near the float64 limit. The two agree to rounding (1e-12).
 
         Returns:
             A :class:`PI2Result` with the per-roll-out costs and weights.

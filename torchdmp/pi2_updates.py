@@ -1,7 +1,9 @@
 """The PI² update rules as pure functions (paper Fig. 5, Eq. 7–16 and 20–23).
 
 Shapes: K roll-outs, T time steps of one primitive, D dimensions, B basis functions.
-Every function is batched over roll-outs and time; none loops over them in Python.
+Every function is batched over roll-outs and time; none loops over single roll-outs, time
+steps or dimensions in Python (the linear-in-K forms used by PI2.step process a large K in
+blocks of roll-outs, for cache locality).
 """
 
 from __future__ import annotations
