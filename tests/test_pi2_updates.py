@@ -283,3 +283,17 @@ def test_eliteness_weights_fast_equals_the_general_form() -> None:
     torch.testing.assert_close(
         upd.eliteness_weights_fast(equal, 10.0), torch.full((5, 2), 0.2, dtype=F64)
     )
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_shape_basis_holds_no_subnormal_numbers(dtype: torch.dtype) -> None:
+    """The far tails of the kernels underflow to subnormals (slow in products on x86): they
+    are flushed to zero, which changes no value by more than the smallest normal number."""
+    t = torch.linspace(0.0, 1.0, 300, dtype=F64)[:, None]
+    act = torch.exp(-((t - torch.linspace(0.0, 1.0, 10, dtype=F64)) ** 2) * 2000.0).to(dtype)
+    basis = upd.shape_basis(act, dtype)
+    exact = upd.shape_basis(act.to(F64), F64)
+    for got, ref in zip(basis[:3], exact[:3], strict=True):
+        tiny = torch.finfo(got.dtype).tiny
+        assert not bool(((got != 0) & (got.abs() < tiny)).any())
+        torch.testing.assert_close(got.to(F64), ref, rtol=1e-6, atol=2 * tiny)

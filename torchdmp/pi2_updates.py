@@ -206,10 +206,17 @@ def shape_basis(
     outer = projector[:, rows] * w[:, cols] * factor  # (T, B(B+1)/2)
     if reverse:
         projector, average, outer = projector.flip(0), average.flip(0), outer.flip(0)
+
+    # Flush subnormal numbers (far tails of the kernels, e.g. 1e-45 in float32) to zero: they
+    # contribute less than 1e-38 relative, but make every product with them many times
+    # slower on x86 processors (a step 2–3 times slower at K = 1000).
+    def flushed(x: torch.Tensor) -> torch.Tensor:
+        return torch.where(x.abs() < torch.finfo(x.dtype).tiny, 0.0, x).contiguous()
+
     return ShapeBasis(
-        projector=projector.contiguous(),
-        outer=outer.to(dtype).contiguous(),
-        average=average.contiguous(),
+        projector=flushed(projector),
+        outer=flushed(outer.to(dtype)),
+        average=flushed(average),
         triu=rows * b + cols,
     )
 
