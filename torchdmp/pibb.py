@@ -162,12 +162,13 @@ class PIBB(RolloutOptimizer):
             for group in self.param_groups:
                 p = group["params"][0]
                 sigma = self.current_sigma(group)
-                if bool((sigma > 0).any()):
-                    eps = torch.randn((k, *p.shape), generator=self._generator, dtype=torch.float64)
-                    eps = eps * (sigma[:, None] if group["role"] == "shape" else sigma)
+                if bool((sigma > 0).any()):  # drawn in the parameter's dtype, as PI2 does
+                    eps = torch.randn((k, *p.shape), generator=self._generator, dtype=p.dtype)
+                    sigma = sigma.to(p.dtype)
+                    eps = eps.mul_(sigma[:, None] if group["role"] == "shape" else sigma)
                 else:
-                    eps = torch.zeros((k, *p.shape), dtype=torch.float64)
-                noise.append(eps.to(dtype=p.dtype, device=p.device))
+                    eps = torch.zeros((k, *p.shape), dtype=p.dtype)
+                noise.append(eps.to(device=p.device))
             return noise
         m = self._covariance.shape[0]
         z = torch.randn((k, m), generator=self._generator, dtype=torch.float64)  # (K, m)
