@@ -359,15 +359,18 @@ def test_explore_builds_no_autograd_graph() -> None:
     assert dmp.theta.grad is None
 
 
-def test_pi2_does_not_import_torch_dynamo() -> None:
+@pytest.mark.parametrize("name", ["PI2", "PIBB", "CMAES"])
+def test_optimizers_do_not_import_torch_dynamo(name: str) -> None:
     """torch.optim's add_param_group, state_dict and zero_grad import torch._dynamo (~2 s)
-    on first use; PI2 implements them without it."""
+    on first use; RolloutOptimizer (so PI2, PIBB and CMAES) implements them without it."""
+    if name == "CMAES":
+        pytest.importorskip("cmaes")
     code = (
         "import sys, io, torch\n"
-        "from torchdmp import DMP, PI2\n"
+        f"from torchdmp import DMP, {name} as Opt\n"
         "before = 'torch._dynamo' in sys.modules\n"
         "dmp = DMP(2, 3, start=[0.0, 0.0], goal=[1.0, 1.0])\n"
-        "opt = PI2(dmp.pi2_groups(1.0, 0.1), n_rollouts=3, seed=0)\n"
+        "opt = Opt(dmp.pi2_groups(1.0, 0.1), n_rollouts=6, seed=0)\n"
         "with opt.explore():\n"
         "    out = dmp()\n"
         "opt.step((out.positions ** 2).sum(-1))\n"

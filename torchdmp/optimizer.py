@@ -210,6 +210,7 @@ class RolloutOptimizer(Optimizer):
         self._updates = 0
         self._skipped = 0
         self._pending: list[torch.Tensor] | None = None
+        self._pending_sigma: tuple[torch.Tensor, ...] = ()  # σ of the pending sample, per group
         self._exploring = False
         super().__init__(self._group_list(params), defaults)
         self._check_group_set()
@@ -350,7 +351,13 @@ class RolloutOptimizer(Optimizer):
                     "parameters must be on one device"
                 )
         group["params"] = list(params)
-        super().add_param_group(group)
+        # What Optimizer.add_param_group would do beyond the checks above (one leaf tensor,
+        # in no other group): fill in the defaults and append. It is not called because
+        # torch wraps it (like state_dict and zero_grad) in torch._disable_dynamo, whose
+        # first call imports torch._dynamo (2–4 s) for an optimizer that is never compiled.
+        for name, default in self.defaults.items():
+            group.setdefault(name, default)
+        self.param_groups.append(group)
 
     @staticmethod
     def _activations(act: Any, p: torch.Tensor, where: str) -> torch.Tensor:
@@ -378,7 +385,9 @@ class RolloutOptimizer(Optimizer):
             raise InvalidArgumentError(
                 f"{where}: shape group 'activations' must be finite and >= 0"
             )
-        # a kernel never active would leave PI²'s time average (Eq. 11) undefined
+        # a time step with no active kernel (a DMP's settling phase) has M_t = 0 (θ has no
+        # effect there); a kernel never active would leave PI²'s time average (Eq. 11)
+        # undefined
         if not bool((a.sum(0) > 0).all()):
             raise InvalidArgumentError(
                 f"{where}: shape group 'activations' has a kernel that is zero at every time "
@@ -436,6 +445,9 @@ class RolloutOptimizer(Optimizer):
             f"min_valid={self.min_valid}"
         )
 
+    #: what :meth:`__repr__` appends to a group the optimizer does not explore
+    _NOT_EXPLORED: ClassVar[str] = " (not explored)"
+
     def __repr__(self) -> str:
         lines = [
             f"{type(self).__name__}({self._describe()}, updates={self._updates}, "
@@ -444,7 +456,7 @@ class RolloutOptimizer(Optimizer):
         for i, g in enumerate(self.param_groups):
             p = g["params"][0]
             name = "θ" if g["role"] == "shape" else "g"
-            explored = "" if self._explored(g) else " (not explored)"
+            explored = "" if self._explored(g) else self._NOT_EXPLORED
             extra = f", T={g['activations'].shape[0]}" if g["role"] == "shape" else ""
             lines.append(
                 f"  group {i}: {g['role']} of primitive {g['primitive']}, {name} "
@@ -505,15 +517,49 @@ class RolloutOptimizer(Optimizer):
     # ------------------------------------------------------------------ exploration
     def _draw_noise(self) -> list[torch.Tensor]:
         """The perturbations of the next update, one (K, *param.shape) per group, in the
-        parameter's dtype and device (zero for groups that are not explored)."""
-        raise NotImplementedError
+        parameter's dtype and device (zero for groups that are not explored).
+
+        The default is :meth:`_diagonal_noise`; PI^BB's and PI²'s covariance adaptation and
+        CMA-ES override it.
+        """
+        return self._diagonal_noise()
+
+    def _diagonal_noise(self) -> list[torch.Tensor]:
+        r"""Independent Gaussian noise with the pending sample's standard deviations.
+
+        .. code-block:: text
+
+            ε_{k,j,b} = σ_{u,j} z_{k,j,b},  z ~ N(0, 1)   (shape group: dimension j, basis b)
+            ε_{k,j}   = σ_{u,j} z_{k,j}                   (goal group: dimension j)
+
+        with σ_u = :meth:`current_sigma` (σ γ^u). z is drawn from the optimizer's generator
+        in the parameter's dtype, group by group (a group with σ_u = 0 draws nothing): a
+        float64 model draws the float64 stream, a float32 model float32 normals directly
+        (five times faster than drawing float64 and rounding, the same distribution). PI²
+        and PI^BB therefore explore with the same first sample for one seed.
+        """
+        noise = []
+        for group, sigma in zip(self.param_groups, self._pending_sigma, strict=True):
+            p = group["params"][0]
+            if any(s > 0 for s in sigma.tolist()):
+                eps = torch.randn(
+                    (self.n_rollouts, *p.shape), generator=self._generator, dtype=p.dtype
+                )
+                sigma = sigma.to(p.dtype)
+                eps = eps.mul_(sigma[:, None] if group["role"] == "shape" else sigma)
+            else:
+                eps = torch.zeros((self.n_rollouts, *p.shape), dtype=p.dtype)
+            noise.append(eps.to(device=p.device))
+        return noise
 
     def sample(self) -> list[torch.Tensor]:
         """Draw the exploration noise of the next update, one (K, *param.shape) per group.
 
-        The noise is remembered for :meth:`step`; a new call replaces an unused sample.
+        The noise is remembered for :meth:`step`, together with each group's
+        :meth:`current_sigma`; a new call replaces an unused sample.
         """
         self._check_parameters()
+        self._pending_sigma = tuple(self.current_sigma(g) for g in self.param_groups)
         self._pending = self._draw_noise()
         return self._pending
 
@@ -523,11 +569,15 @@ class RolloutOptimizer(Optimizer):
 
         Args:
             include_mean: append the current, noise-free parameters as copy K, so each
-                parameter holds (K + 1, *shape) (evaluation in the same batch); :meth:`step`
-                still takes the costs of the K noisy roll-outs only.
+                parameter holds (K + 1, *shape): the evaluation roll-out of the current policy
+                then runs in the same batch as the exploration (worth it when a batch costs
+                about as much as one roll-out, as with a simulator). :meth:`step` still takes
+                the costs of the K noisy roll-outs only.
 
-        Yields the noise (one (K, *shape) tensor per group). The parameters' own values are
-        restored on exit, also when the body raises.
+        Yields the noise (one (K, *shape) tensor per group). Inside the block the parameters
+        do not require grad (the costs are data, never differentiated, so a roll-out builds
+        no autograd graph); their values and ``requires_grad`` are restored on exit, also
+        when the body raises.
         """
         if self._exploring:
             raise ExplorationError("explore() is already active; nested exploration is not allowed")
@@ -537,23 +587,47 @@ class RolloutOptimizer(Optimizer):
         try:
             for group, eps in zip(self.param_groups, noise, strict=True):
                 p = group["params"][0]
-                saved.append((p, p.data))
+                saved.append((p, p.data, p.requires_grad))
                 if include_mean:
                     eps = torch.cat([eps, torch.zeros_like(eps[:1])])
                 p.data = p.data + eps
+                p.requires_grad_(False)
             yield noise
         finally:
-            for p, data in saved:
+            for p, data, requires_grad in saved:
                 p.data = data
+                p.requires_grad_(requires_grad)
             self._exploring = False
 
     def _check_parameters(self) -> None:
+        """Raise :class:`NonFiniteError` if a parameter holds NaN or inf (one host sync
+        when all are finite)."""
+        params = [g["params"][0].detach().reshape(-1) for g in self.param_groups]
+        if bool(torch.isfinite(torch.cat(params)).all()):
+            return
         for i, group in enumerate(self.param_groups):
             if not bool(torch.isfinite(group["params"][0]).all()):
                 raise NonFiniteError(
                     f"parameter of group {i} ({group['role']}, primitive {group['primitive']}) "
                     "contains NaN or inf"
                 )
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """Reset the parameters' gradients, as :meth:`torch.optim.Optimizer.zero_grad` does
+        (these optimizers never use them), without importing torch._dynamo (see
+        :meth:`add_param_group`)."""
+        for group in self.param_groups:
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                if set_to_none:
+                    p.grad = None
+                else:
+                    if p.grad.grad_fn is not None:
+                        p.grad.detach_()
+                    else:
+                        p.grad.requires_grad_(False)
+                    p.grad.zero_()
 
     # ------------------------------------------------------------------ costs
     def _parse_step(
@@ -567,14 +641,7 @@ class RolloutOptimizer(Optimizer):
         :class:`InvalidArgumentError` for costs that break the contract and
         :class:`NonFiniteError` when no roll-out is finite.
         """
-        if self._exploring:
-            raise ExplorationError("step() must be called after the explore() block, not inside")
-        if self._pending is None:
-            raise ExplorationError(
-                "step() needs a pending sample: roll out inside `with opt.explore():` "
-                "(or call sample()) before each step"
-            )
-        self._check_parameters()
+        self._begin_step()
         device = self.param_groups[0]["params"][0].device
         imm, term = self._parse_costs(immediate, terminal, self.n_primitives, device)
         valid = torch.stack(
@@ -596,14 +663,37 @@ class RolloutOptimizer(Optimizer):
                     )
         return ParsedCosts(imm, term, valid)
 
+    def _begin_step(self) -> None:
+        """The checks every ``step`` starts with: called after :meth:`explore` (not inside
+        it) with a pending sample (else :class:`ExplorationError`), finite parameters."""
+        if self._exploring:
+            raise ExplorationError("step() must be called after the explore() block, not inside")
+        if self._pending is None:
+            raise ExplorationError(
+                "step() needs a pending sample: roll out inside `with opt.explore():` "
+                "(or call sample()) before each step"
+            )
+        self._check_parameters()
+
     def _parse_costs(
         self,
         immediate: torch.Tensor | Sequence[torch.Tensor],
         terminal: torch.Tensor | None,
         n_prims: int,
         device: torch.device,
+        immediate_float64: bool = True,
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """The cost contract: D tensors (K, T_d) and (K, D), float64."""
+        """The cost contract: D tensors (K, T_d) and (K, D) float64.
+
+        Args:
+            immediate: see the class docstring.
+            terminal: see the class docstring.
+            n_prims: D.
+            device: the parameters' device, which the costs must be on.
+            immediate_float64: convert the immediate costs to float64 (False: keep their
+                dtype, detached; PI² converts them while flipping them in time, which saves
+                a copy).
+        """
         k = self.n_rollouts
         if isinstance(immediate, torch.Tensor):
             if immediate.dim() == 2 and n_prims == 1:
@@ -628,7 +718,8 @@ class RolloutOptimizer(Optimizer):
                     f"immediate costs of primitive {d} must have shape (K={k}, T), got "
                     f"{getattr(c, 'shape', type(c).__name__)}"
                 )
-            out.append(self._cost_tensor("immediate", c, device))
+            c = self._cost_tensor("immediate", c, device)
+            out.append(c.to(torch.float64) if immediate_float64 else c)
         if terminal is None:
             term = torch.zeros(k, n_prims, dtype=torch.float64, device=device)
         else:
@@ -642,7 +733,7 @@ class RolloutOptimizer(Optimizer):
                 raise InvalidArgumentError(
                     f"terminal must have shape (K={k}, D={n_prims}), got {tuple(terminal.shape)}"
                 )
-            term = self._cost_tensor("terminal", terminal, device)
+            term = self._cost_tensor("terminal", terminal, device).to(torch.float64)
         return out, term
 
     @staticmethod
@@ -653,7 +744,7 @@ class RolloutOptimizer(Optimizer):
             raise InvalidArgumentError(
                 f"{name} costs are on device {c.device}, parameters on device {device}"
             )
-        return c.detach().to(torch.float64)
+        return c.detach()
 
     def episode_costs(self, costs: ParsedCosts) -> tuple[torch.Tensor, torch.Tensor]:
         """The black-box cost of each roll-out and primitive (see the module docstring).
@@ -685,10 +776,14 @@ class RolloutOptimizer(Optimizer):
         return torch.where(valid[:, None], per_prim, torch.inf), valid
 
     # ------------------------------------------------------------------ update helpers
-    def _skip_if_too_few(self, valid: torch.Tensor) -> bool:
+    def _skip_if_too_few(self, valid: torch.Tensor | int) -> bool:
         """With fewer than ``min_valid`` finite roll-outs: consume the sample, count a
-        skipped step, warn, and return True (the caller returns a skipped result)."""
-        n_valid = int(valid.sum())
+        skipped step, warn, and return True (the caller returns a skipped result).
+
+        Args:
+            valid: (K,) True for the roll-outs with a finite cost, or their number.
+        """
+        n_valid = valid if isinstance(valid, int) else int(valid.sum())
         if n_valid >= self.min_valid:
             return False
         self._pending = None
@@ -698,7 +793,7 @@ class RolloutOptimizer(Optimizer):
             f"have a finite cost, fewer than min_valid={self.min_valid}; parameters, sigma and "
             f"the update counter (u = {self._updates}) are unchanged",
             TorchDMPWarning,
-            stacklevel=3,
+            stacklevel=5,  # _skip_if_too_few, step, no_grad, Optimizer hook, caller
         )
         return True
 
@@ -706,6 +801,17 @@ class RolloutOptimizer(Optimizer):
         """Set every group's parameter to its new value (None: unchanged), all or nothing:
         if any new value is not finite, raise :class:`NonFiniteError` first. Then count the
         update and consume the sample."""
+        news = [n.reshape(-1) for n in new_values if n is not None]
+        if news and not bool(torch.isfinite(torch.cat(news)).all()):  # one host sync
+            self._raise_non_finite_update(new_values)
+        for group, new in zip(self.param_groups, new_values, strict=True):
+            if new is not None:
+                p = group["params"][0]
+                p.copy_(new.to(dtype=p.dtype, device=p.device))
+        self._updates += 1
+        self._pending = None
+
+    def _raise_non_finite_update(self, new_values: Sequence[torch.Tensor | None]) -> None:
         for i, (group, new) in enumerate(zip(self.param_groups, new_values, strict=True)):
             if new is not None and not bool(torch.isfinite(new).all()):
                 raise NonFiniteError(
@@ -713,12 +819,6 @@ class RolloutOptimizer(Optimizer):
                     f"{group['primitive']}) is not finite; no update was made (parameters "
                     "unchanged)"
                 )
-        for group, new in zip(self.param_groups, new_values, strict=True):
-            if new is not None:
-                p = group["params"][0]
-                p.copy_(new.to(dtype=p.dtype, device=p.device))
-        self._updates += 1
-        self._pending = None
 
     # ------------------------------------------------------------------ state
     def _settings(self) -> dict[str, Any]:
@@ -728,6 +828,25 @@ class RolloutOptimizer(Optimizer):
             "eliteness": self.eliteness,
             "min_valid": self.min_valid,
         }
+
+    #: settings a saved state may lack (saved before they existed); taken as this optimizer's
+    _OPTIONAL_SETTINGS: ClassVar[tuple[str, ...]] = ()
+    #: whether a saved state depends on which groups explore (a flat covariance or search
+    #: state does); then a state whose groups with sigma > 0 differ does not load
+    _FLAT_STATE: ClassVar[bool] = True
+
+    def _saved_settings(self, extra: Mapping[str, Any]) -> dict[str, Any]:
+        """The saved optimizer-wide settings, checked where a wrong value would be an error
+        rather than a difference (K, eliteness); a subclass adds its own checks."""
+        key = self.STATE_KEY
+        saved = {k: extra.get(k, here) for k, here in self._settings().items()}
+        for k, check in (
+            ("n_rollouts", lambda name, v: _checks.positive_int(name, v, 2)),
+            ("eliteness", _checks.positive_float),
+        ):
+            if k in saved:
+                saved[k] = check(f"state_dict[{key!r}][{k!r}]", saved[k])
+        return saved
 
     def _extra_state(self) -> dict[str, Any]:
         """Subclass state saved beside the counters (e.g. an adapted covariance)."""
@@ -747,7 +866,25 @@ class RolloutOptimizer(Optimizer):
 
         A pending (unconsumed) sample is not saved; save after :meth:`step`.
         """
-        sd = super().state_dict()
+        for pre_hook in self._optimizer_state_dict_pre_hooks.values():
+            pre_hook(self)
+        # Optimizer.state_dict's packing (parameters as indices), without its
+        # torch._disable_dynamo wrapper (see add_param_group)
+        index: dict[int, int] = {}
+        packed_groups = []
+        for group in self.param_groups:
+            packed = {key: value for key, value in group.items() if key != "params"}
+            packed["params"] = [index.setdefault(id(p), len(index)) for p in group["params"]]
+            packed_groups.append(packed)
+        state = {
+            (index[id(key)] if isinstance(key, torch.Tensor) else key): value
+            for key, value in self.state.items()
+        }
+        sd: dict[str, Any] = {"state": state, "param_groups": packed_groups}
+        for post_hook in self._optimizer_state_dict_post_hooks.values():
+            hook_result = post_hook(self, sd)
+            if hook_result is not None:
+                sd = hook_result
         sd[self.STATE_KEY] = {
             "updates": self._updates,
             "skipped_steps": self._skipped,
@@ -803,9 +940,11 @@ class RolloutOptimizer(Optimizer):
                 f"state_dict['param_groups'] must be a list of dicts, as saved by {name}.state_dict"
             )
         settings = self._settings()
-        missing = [k for k in ("updates", "generator", *settings) if k not in extra]
+        required = [k for k in settings if k not in self._OPTIONAL_SETTINGS]
+        missing = [k for k in ("updates", "generator", *required) if k not in extra]
         if missing:
             raise InvalidArgumentError(f"state_dict[{key!r}] lacks {missing}")
+        saved_settings = self._saved_settings(extra)
         _checks.positive_int(f"state_dict[{key!r}]['updates']", extra["updates"], minimum=0)
         _checks.positive_int(
             f"state_dict[{key!r}]['skipped_steps']", extra.get("skipped_steps", 0), minimum=0
@@ -818,9 +957,9 @@ class RolloutOptimizer(Optimizer):
                 f"tensor from Generator.get_state()): {err}"
             ) from None
         diffs = [
-            f"{k}: saved {extra[k]!r}, this optimizer {here!r}"
+            f"{k}: saved {saved_settings[k]!r}, this optimizer {here!r}"
             for k, here in settings.items()
-            if extra[k] != here
+            if saved_settings[k] != here
         ]
         if len(saved_groups) != len(self.param_groups):
             diffs.append(
@@ -872,7 +1011,7 @@ class RolloutOptimizer(Optimizer):
                         "basis functions)"
                     )
             new_groups.append(values)
-        if not diffs:
+        if not diffs and self._FLAT_STATE:
             # the flat vector (and so a saved covariance) depends on which groups explore
             changed = [
                 i
