@@ -22,7 +22,11 @@ MAKERS = {
     "pibb-cma": lambda groups, **kw: PIBB(groups, 8, covariance_adaptation=True, **kw),
     "cmaes": lambda groups, **kw: CMAES(groups, 8, **kw),
 }
-ALL = {"pi2-hierarchical": lambda g, **kw: PI2(g, 8, decay=0.95, **kw), **MAKERS}
+ALL = {
+    "pi2-hierarchical": lambda g, **kw: PI2(g, 8, decay=0.95, **kw),
+    "pi2-cma": lambda g, **kw: PI2(g, 8, covariance_adaptation=True, **kw),
+    **MAKERS,
+}
 
 
 def fresh(name: str, **kw):

@@ -14,6 +14,7 @@ from torchdmp import _checks
 from torchdmp import pi2_updates as upd
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, TorchDMPWarning
 from torchdmp.optimizer import GROUP_KEYS, RolloutOptimizer, _fmt
+from torchdmp.pibb import bounded_covariance
 
 __all__ = ["FAST_PATH_BOUND", "GROUP_KEYS", "PI2", "STRATEGIES", "PI2Result", "Strategy"]
 
@@ -141,6 +142,40 @@ class PI2(RolloutOptimizer):
     ``strategy``, ``eliteness`` and ``min_valid`` are *not* overridden by a saved state:
     they must equal the constructor's, otherwise the load fails, naming each difference.
 
+    **Covariance adaptation (PI²-CMA).** With ``covariance_adaptation=True`` the exploration
+    covariance is learned instead of decayed (Stulp & Sigaud 2012, "Path Integral Policy
+    Improvement with Covariance Matrix Adaptation", ICML; Table 1, the covariance update and
+    its temporal averaging), per shape group and dimension j (Σ_{d,j}, B × B) and per goal
+    dimension (a variance):
+
+    .. code-block:: text
+
+        sample   ε^θ_{d,k,j} = L_{d,j} z,  L_{d,j} L_{d,j}ᵀ = Σ_{d,j},  z ~ N(0, I_B)
+                 ε^g_{d,k,j} = s_{d,j} z,  z ~ N(0, 1)
+        P̄_{d,k}  = Σ_i (N − i) P_{d,i,k} / Σ_i (N − i)          (P of Eq. 9, per time step)
+        Σ_{d,j}  ← Σ_k P̄_{d,k} ε^θ_{d,k,j} ε^θ_{d,k,j}ᵀ
+        s²_{d,j} ← Σ_k P^g_{d,k} (ε^g_{d,k,j})²                  (P^g of Eq. 14 or 21)
+        bound    Σ_{d,j} ⪰ λ² σ_j² I,  s²_{d,j} ≥ λ² σ_j²         (bounded_covariance)
+
+    Σ_{d,j} starts at σ_j² I and s²_{d,j} at σ_j² (σ the group's ``sigma``). The per-time-step
+    probabilities are averaged with the weights N − i of the paper's temporal averaging (the
+    (N − i) factor of Eq. 11, without the kernel activations w_{j,i}): since ε^θ is constant
+    over the roll-out, averaging the per-step covariances Σ_k P_{i,k} ε ε ᵀ over time is the
+    same as averaging the probabilities first. The activations are left out because they
+    differ per basis function: weighting each entry (b, c) of Σ by its own kernels' activity
+    would no longer give a positive semi-definite matrix, whereas P̄ is a convex combination of
+    probability vectors, so Σ_k P̄_k ε ε ᵀ is a covariance. (The t = 0 probabilities alone
+    would ignore what the later costs-to-go say about each roll-out; P̄ keeps PI²'s
+    per-time-step credit assignment.) The goals use the probabilities that move them (Eq. 14
+    or 21). The weighted covariance of K samples has rank ≤ K − 1, so it is bounded below as
+    PI^BB-CMA bounds it (:func:`~torchdmp.pibb.bounded_covariance`, λ = ``covariance_floor``,
+    default 0.1, the eigenvalues of Σ whitened by the initial σ floored at λ²). With
+    adaptation the decay γ is **not** applied (the covariance sets the exploration, as in
+    :class:`~torchdmp.PIBB`); groups and dimensions with σ = 0 stay unexplored. The noise is
+    drawn in float64 and rounded to the parameter's dtype. The covariances are part of the
+    saved state (:attr:`covariances`), and ``covariance_adaptation`` and
+    ``covariance_floor`` must match on load.
+
     Args:
         params: parameter groups, best made by :meth:`DMP.pi2_groups` or
             :meth:`DMPSequence.pi2_groups`. Each group holds one parameter and the keys
@@ -157,6 +192,9 @@ class PI2(RolloutOptimizer):
             (default: drawn from torch).
         min_valid: fewest roll-outs with a finite cost for an update to be made (default 2,
             at most K); below it the step is skipped (see above).
+        covariance_adaptation: learn the exploration covariance (PI²-CMA, see above)
+            instead of decaying σ.
+        covariance_floor: λ of the lower bound Σ ⪰ λ² σ² I, in (0, 1] (default 0.1).
 
     Example: two 2-D DMPs in sequence learn to pass (0.5, 0.8) at the end of the first; the
     subgoal g₁ is learned, the final goal stays fixed.
@@ -186,7 +224,12 @@ class PI2(RolloutOptimizer):
     """
 
     STATE_KEY: ClassVar[str] = "pi2"
-    _OPTIONAL_SETTINGS: ClassVar[tuple[str, ...]] = ("min_valid",)  # states before min_valid
+    # absent in states saved before min_valid existed, or without covariance adaptation
+    _OPTIONAL_SETTINGS: ClassVar[tuple[str, ...]] = (
+        "min_valid",
+        "covariance_adaptation",
+        "covariance_floor",
+    )
     _FLAT_STATE: ClassVar[bool] = False  # PI²'s state does not depend on which groups explore
     _NOT_EXPLORED: ClassVar[str] = " (not explored by this strategy)"
 
@@ -201,6 +244,8 @@ class PI2(RolloutOptimizer):
         control_cost: float = 0.0,
         seed: int | None = None,
         min_valid: int = 2,
+        covariance_adaptation: bool = False,
+        covariance_floor: float = 0.1,
     ) -> None:
         _checks.positive_int("n_rollouts", n_rollouts, minimum=2)  # checked first, as before
         if not isinstance(strategy, str) or strategy not in STRATEGIES:
@@ -208,6 +253,17 @@ class PI2(RolloutOptimizer):
                 f"strategy must be one of {sorted(STRATEGIES)}, got {strategy!r}"
             )
         self.strategy: Strategy = strategy
+        if not isinstance(covariance_adaptation, bool):
+            raise InvalidArgumentError(
+                f"covariance_adaptation must be True or False, got {covariance_adaptation!r}"
+            )
+        self.covariance_adaptation = covariance_adaptation
+        self.covariance_floor = _checks.unit_interval("covariance_floor", covariance_floor)
+        if self.covariance_floor == 0:
+            raise InvalidArgumentError("covariance_floor must be > 0, got 0")
+        # per group: Σ (n_dims, B, B) of a shape group, s² (n_dims,) of a goal group, float64
+        # CPU, None without adaptation or for a group that is not explored
+        self._covariances: list[torch.Tensor | None] = []
         # per shape group: (activations, their version, dtype, time-reversed ShapeBasis)
         self._bases: dict[int, tuple[torch.Tensor, int, torch.dtype, upd.ShapeBasis]] = {}
         super().__init__(
@@ -219,6 +275,8 @@ class PI2(RolloutOptimizer):
             seed=seed,
             min_valid=min_valid,
         )
+        if covariance_adaptation:
+            self._covariances = [self._initial_covariance(g) for g in self.param_groups]
 
     # ------------------------------------------------------------------ strategy
     def _check_exploration(self) -> None:
@@ -259,15 +317,24 @@ class PI2(RolloutOptimizer):
         return shape if group["role"] == "shape" else goal
 
     def _describe(self) -> str:
-        return f"strategy={self.strategy!r}, " + super()._describe()
+        ca = (
+            f", covariance_adaptation=True, covariance_floor={_fmt(self.covariance_floor)}"
+            if self.covariance_adaptation
+            else ""
+        )
+        return f"strategy={self.strategy!r}, " + super()._describe() + ca
 
     def _settings(self) -> dict[str, Any]:
-        return {
+        settings: dict[str, Any] = {
             "n_rollouts": self.n_rollouts,
             "strategy": self.strategy,
             "eliteness": self.eliteness,
             "min_valid": self.min_valid,
         }
+        if self.covariance_adaptation:  # without it, the state is laid out as before
+            settings["covariance_adaptation"] = True
+            settings["covariance_floor"] = self.covariance_floor
+        return settings
 
     def _saved_settings(self, extra: Mapping[str, Any]) -> dict[str, Any]:
         strategy = extra["strategy"]
@@ -276,7 +343,155 @@ class PI2(RolloutOptimizer):
                 f"state_dict['pi2']['strategy'] must be one of {sorted(STRATEGIES)}, got "
                 f"{strategy!r}"
             )
-        return super()._saved_settings(extra)
+        saved = super()._saved_settings(extra)
+        if "covariance_adaptation" in saved:  # a state without the key had no adaptation
+            saved["covariance_adaptation"] = extra.get("covariance_adaptation", False)
+        return saved
+
+    # ------------------------------------------------------------------ covariance (PI²-CMA)
+    @property
+    def covariances(self) -> tuple[torch.Tensor | None, ...]:
+        """Per group, the adapted exploration covariance (float64 copies): (n_dims, B, B)
+        Σ_{d,j} of a shape group, (n_dims,) variances of a goal group, None for a group that
+        is not explored; ``()`` without covariance adaptation."""
+        return tuple(None if c is None else c.clone() for c in self._covariances)
+
+    def _initial_covariance(self, group: dict[str, Any]) -> torch.Tensor | None:
+        """σ_j² I per dimension of a shape group, σ_j² of a goal group (see the class
+        docstring); None if the strategy does not explore the group or its σ is 0."""
+        sigma = group["sigma"]
+        if not self._explored(group) or not bool((sigma > 0).any()):
+            return None
+        if group["role"] == "goal":
+            return sigma**2
+        n_basis = group["params"][0].shape[1]
+        eye = torch.eye(n_basis, dtype=torch.float64)
+        return (sigma**2)[:, None, None] * eye
+
+    def current_sigma(self, group: dict[str, Any]) -> torch.Tensor:
+        """σ γ^u of a group for the next sample, (n_dims,); with covariance adaptation the
+        standard deviation of the adapted covariance (for a shape group the largest over its
+        basis functions); zero for a group that is not explored."""
+        if not self.covariance_adaptation:
+            return super().current_sigma(group)
+        i = next(j for j, g in enumerate(self.param_groups) if g is group)
+        cov = self._covariances[i]
+        if cov is None:
+            return torch.zeros_like(group["sigma"])
+        if group["role"] == "goal":
+            return cov.sqrt()
+        return cov.diagonal(dim1=-2, dim2=-1).amax(-1).sqrt()
+
+    def _draw_noise(self) -> list[torch.Tensor]:
+        """Diagonal noise σ γ^u z, or with covariance adaptation ε = L z per shape dimension
+        (L the Cholesky factor of Σ_{d,j}) and s z per goal dimension, z ~ N(0, I) drawn in
+        float64 from the optimizer's generator, group by group."""
+        if not self.covariance_adaptation:
+            return self._diagonal_noise()
+        k = self.n_rollouts
+        noise = []
+        for group, cov in zip(self.param_groups, self._covariances, strict=True):
+            p = group["params"][0]
+            if cov is None:
+                noise.append(torch.zeros((k, *p.shape), dtype=p.dtype, device=p.device))
+                continue
+            z = torch.randn((k, *p.shape), generator=self._generator, dtype=torch.float64)
+            if group["role"] == "goal":
+                eps = z * cov.sqrt()
+            else:
+                active = group["sigma"] > 0  # dimensions with σ = 0 stay unexplored
+                chol = torch.zeros_like(cov)
+                chol[active] = torch.linalg.cholesky(cov[active])  # (n_dims, B, B)
+                eps = torch.einsum("jbc,kjc->kjb", chol, z)  # ε_{k,j} = L_j z_{k,j}
+            noise.append(eps.to(dtype=p.dtype, device=p.device))
+        return noise
+
+    def _adapted_covariances(
+        self,
+        cost_to_go: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+        goal_w: torch.Tensor,
+        valid: torch.Tensor | None,
+    ) -> list[torch.Tensor | None]:
+        """The covariances after this step (see the class docstring), bounded below.
+
+        Args:
+            cost_to_go: per primitive, S (K, T_d) in reversed time order and its bounds.
+            goal_w: (K, D) the probabilities that move the goals (Eq. 14 or 21).
+            valid: (K,) valid roll-outs, or None when all are.
+        """
+        assert self._pending is not None
+        out: list[torch.Tensor | None] = []
+        floor = self.covariance_floor
+        for i, (group, cov) in enumerate(zip(self.param_groups, self._covariances, strict=True)):
+            if cov is None:
+                out.append(None)
+                continue
+            eps = self._pending[i].detach().to(torch.float64)
+            sigma = group["sigma"]
+            active = (sigma > 0).tolist()
+            new = torch.zeros_like(cov)
+            d = group["primitive"]
+            if group["role"] == "goal":
+                p = goal_w[:, d]  # (K,)
+                var = (p[:, None] * eps * eps).sum(0).cpu()  # (n_dims,) Σ_k P_k ε_k²
+                for j, on in enumerate(active):
+                    if on:
+                        new[j] = bounded_covariance(var[j].reshape(1, 1), sigma[j : j + 1], floor)[
+                            0, 0
+                        ]
+            else:
+                s = cost_to_go[d][0]  # (K, T) reversed: column τ is step i = N − 1 − τ
+                probs = upd.eliteness_weights(s, self.eliteness, valid)  # (K, T) Eq. 9
+                n_steps = s.shape[1]
+                w = torch.arange(1, n_steps + 1, dtype=torch.float64, device=s.device)  # N − i
+                p_bar = probs @ (w / w.sum())  # (K,) P̄_k
+                sample = torch.einsum("k,kjb,kjc->jbc", p_bar, eps, eps).cpu()  # (n_dims, B, B)
+                n_basis = cov.shape[-1]
+                for j, on in enumerate(active):
+                    if on:
+                        scale = sigma[j].expand(n_basis)
+                        new[j] = bounded_covariance(sample[j], scale, floor)
+            out.append(new)
+        return out
+
+    def _extra_state(self) -> dict[str, Any]:
+        if not self.covariance_adaptation:
+            return {}
+        return {"covariances": [None if c is None else c.clone() for c in self._covariances]}
+
+    def _prepare_extra_state(self, extra: Mapping[str, Any], diffs: list[str]) -> Any:
+        if not self.covariance_adaptation:
+            if extra.get("covariance_adaptation", False):
+                diffs.append("covariance_adaptation: saved True, this optimizer False")
+            return None
+        saved = extra.get("covariances")
+        if not isinstance(saved, list | tuple) or len(saved) != len(self._covariances):
+            got = len(saved) if isinstance(saved, list | tuple) else type(saved).__name__
+            diffs.append(f"covariances: saved {got}, here one per group ({len(self._covariances)})")
+            return None
+        prepared: list[torch.Tensor | None] = []
+        for i, (c, here) in enumerate(zip(saved, self._covariances, strict=True)):
+            if here is None or c is None:
+                if (here is None) != (c is None):
+                    diffs.append(
+                        f"group {i} covariance: saved {c is not None}, here {here is not None}"
+                    )
+                prepared.append(None)
+                continue
+            if not isinstance(c, torch.Tensor) or tuple(c.shape) != tuple(here.shape):
+                got = tuple(c.shape) if isinstance(c, torch.Tensor) else type(c).__name__
+                diffs.append(f"group {i} covariance: saved {got}, here {tuple(here.shape)}")
+                prepared.append(None)
+                continue
+            c = c.detach().to("cpu", torch.float64).clone()
+            if not bool(torch.isfinite(c).all()):
+                diffs.append(f"group {i} covariance: saved one is not finite")
+            prepared.append(c)
+        return prepared
+
+    def _load_extra_state(self, prepared: Any) -> None:
+        if prepared is not None:
+            self._covariances = prepared
 
     # ------------------------------------------------------------------ update
     @torch.no_grad()
@@ -427,7 +642,14 @@ class PI2(RolloutOptimizer):
             else:
                 delta = upd.goal_update(goal_w[:, d], self._pending[i].to(torch.float64))
             new_values[i] = p.detach() + delta.to(p.dtype)
+        covariances = (
+            self._adapted_covariances(cost_to_go, goal_w, valid)
+            if self.covariance_adaptation
+            else None
+        )
         self._apply(new_values)
+        if covariances is not None:
+            self._covariances = covariances
         return result(skipped=False)
 
     def _basis(self, index: int, group: dict[str, Any], dtype: torch.dtype) -> upd.ShapeBasis:
