@@ -6,6 +6,8 @@ K, the same initial σ and the same roll-out budget (n_updates · K):
 
 * ``pi2-shape``, ``pi2-greedy``, ``pi2-hierarchical``: :class:`~torchdmp.PI2` (Stulp &
   Schaal 2011), per time step, decay γ;
+* ``pi2-cma``: PI² hierarchical with covariance adaptation (PI²-CMA, Stulp & Sigaud 2012,
+  ``PI2(covariance_adaptation=True)``), no decay;
 * ``pibb``: :class:`~torchdmp.PIBB`, flat (θ and goals of all primitives together), decay γ;
 * ``pibb-cma``: PIBB with covariance adaptation (Stulp & Sigaud 2012), no decay;
 * ``cmaes``: :class:`~torchdmp.CMAES` (the ``cmaes`` package), its own step size;
@@ -17,8 +19,6 @@ K, the same initial σ and the same roll-out budget (n_updates · K):
   counted as ``ADAM_ROLLOUTS_PER_STEP`` = 3 roll-outs: a forward and reverse pass costs
   ≤ 3 forward passes (the cheap-gradient bound), and we measured 2.9× for the via-point
   task on the CPU. Adam has no randomness, so its seeds are identical; it runs once.
-* PI² with covariance adaptation (PI²-CMA) is listed but skipped: :class:`~torchdmp.PI2`
-  has no ``covariance_adaptation`` option yet.
 
 Tasks: ``viapoint`` (the paper's, :mod:`torchdmp.tasks.viapoint`), ``viapoint3`` (ours, 3
 primitives, :mod:`torchdmp.tasks.viapoint3`), and opt-in ``pick-and-place`` (simulated,
@@ -43,15 +43,26 @@ from typing import Any
 from torchdmp.tasks import cli
 
 PROG = "torchdmp-compare-optimizers"
-METHODS = ("pi2-shape", "pi2-greedy", "pi2-hierarchical", "pibb", "pibb-cma", "cmaes", "adam")
+METHODS = (
+    "pi2-shape",
+    "pi2-greedy",
+    "pi2-hierarchical",
+    "pi2-cma",
+    "pibb",
+    "pibb-cma",
+    "cmaes",
+    "adam",
+)
 TASKS = ("viapoint", "viapoint3", "pick-and-place")
-SKIPPED = {"pi2-cma": "PI2 has no covariance_adaptation option yet (PI²-CMA); not run"}
+#: methods listed but not run, with the reason (none at present)
+SKIPPED: dict[str, str] = {}
 ADAM_ROLLOUTS_PER_STEP = 3
 ADAM_LR = 0.1
 COLOURS = {
     "pi2-shape": "tab:gray",
     "pi2-greedy": "tab:olive",
     "pi2-hierarchical": "tab:blue",
+    "pi2-cma": "tab:purple",
     "pibb": "tab:orange",
     "pibb-cma": "tab:red",
     "cmaes": "tab:green",
@@ -172,6 +183,15 @@ def optimizer_factory(method: str):
         from torchdmp import CMAES, PI2, PIBB
 
         k, seed = spec.n_rollouts, spec.seed
+        if method == "pi2-cma":
+            return PI2(
+                groups,
+                k,
+                strategy="hierarchical",
+                covariance_adaptation=True,
+                eliteness=spec.eliteness,
+                seed=seed,
+            )
         if method.startswith("pi2-"):
             return PI2(
                 groups,

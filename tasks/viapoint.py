@@ -26,7 +26,6 @@ import torch
 
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
 from torchdmp.exceptions import InvalidArgumentError
-from torchdmp.pi2_updates import control_cost
 from torchdmp.tasks.runner import ConfigMixin, check_primitive_ending
 
 
@@ -197,18 +196,44 @@ def viapoint_costs(rollout: SequenceRollout, config: ViapointConfig) -> Viapoint
     return ViapointCosts(viapoint=torch.stack(via, -2), velocity=torch.stack(vel, -2))
 
 
+def control_costs(theta: torch.Tensor, n_steps: int, r: float) -> torch.Tensor:
+    r"""The control cost of noise-free parameters at each time step, for any batch of θ.
+
+    .. code-block:: text
+
+        c_{b,t} = ½ θ_bᵀ R θ_b = ½ r |θ_b|²,   t = 0 … T − 1      (Eq. 17's ½θᵀRθ per sample)
+
+    Args:
+        theta: (*batch, n_dims, B) shape parameters (one policy or a batch of them).
+        n_steps: T, the number of samples of the primitive's roll-out.
+        r: the control cost weight of R = r I.
+
+    Returns:
+        (*batch, T): each batch member's own ½ r |θ_b|² (not summed over the batch).
+    """
+    per_member = 0.5 * r * (theta * theta).sum((-2, -1))  # (*batch,)
+    return per_member[..., None].expand(*per_member.shape, n_steps)
+
+
 @torch.no_grad()
 def evaluate(
     sequence: DMPSequence, config: ViapointConfig
 ) -> tuple[SequenceRollout, ViapointCosts]:
-    """Noise-free evaluation roll-out and its cost components, control cost included."""
+    """Noise-free evaluation roll-out and its cost components, control cost included.
+
+    θ may be batched (*batch, n_dims, B), e.g. while a :class:`~torchdmp.ParameterLayout`
+    assigns N policies: every component is then (*batch, 2, T), each policy with its own
+    control cost (:func:`control_costs`).
+    """
     rollout = sequence()
     costs = viapoint_costs(rollout, config)
-    control = []
-    for prim, out in zip(sequence.primitives, rollout.primitives, strict=True):
-        zero = torch.zeros(1, *prim.theta.shape, dtype=prim.theta.dtype)
-        control.append(control_cost(prim.theta, zero, out.activations, config.control_cost)[0])
-    return rollout, ViapointCosts(costs.viapoint, costs.velocity, torch.stack(control))
+    control = [
+        control_costs(prim.theta, out.positions.shape[-2], config.control_cost)
+        for prim, out in zip(sequence.primitives, rollout.primitives, strict=True)
+    ]
+    shape = torch.broadcast_shapes(costs.viapoint.shape[:-2], *(c.shape[:-1] for c in control))
+    control = [c.expand(*shape, c.shape[-1]) for c in control]
+    return rollout, ViapointCosts(costs.viapoint, costs.velocity, torch.stack(control, -2))
 
 
 def initial_cost(config: ViapointConfig | None = None) -> float:

@@ -244,3 +244,25 @@ def test_jobs_must_be_positive(tmp_path, capsys) -> None:
         reproduce_viapoint.main(["--out", str(tmp_path / "out"), "--jobs", "0"])
     assert exc.value.code == 2 and "--jobs" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_evaluate_gives_each_batched_policy_its_own_control_cost() -> None:
+    """θ batched (N, n_dims, B): the control cost is each policy's ½ r |θ_b|², not the
+    batch's sum; member b equals the evaluation of policy b alone."""
+    from torchdmp.tasks.viapoint import ViapointConfig, evaluate, make_sequence
+
+    config = ViapointConfig()
+    seq = make_sequence(config)
+    thetas = [p.theta.detach().clone() for p in seq.primitives]
+    scales = torch.tensor([0.0, 1.0, 3.0], dtype=thetas[0].dtype)
+    singles = []
+    for s in scales.tolist():
+        for p, th in zip(seq.primitives, thetas, strict=True):
+            p.theta.data = s * th
+        singles.append(evaluate(seq, config)[1].totals())
+    for p, th in zip(seq.primitives, thetas, strict=True):
+        p.theta.data = scales[:, None, None] * th
+    batched = evaluate(seq, config)[1].totals()
+    for b, single in enumerate(singles):
+        for name in ("control", "total"):
+            torch.testing.assert_close(batched[name][b], single[name], rtol=1e-12, atol=1e-12)

@@ -14,14 +14,11 @@ from torchdmp.envs._base import (
     make_config,
 )
 from torchdmp.layout import ParameterLayout
-from torchdmp.pi2_updates import control_cost
 from torchdmp.tasks.viapoint import (
     ViapointConfig,
-    ViapointCosts,
     evaluate,
     make_sequence,
     pi2_groups,
-    viapoint_costs,
 )
 
 _TERMS = ("viapoint", "velocity", "control")
@@ -51,23 +48,12 @@ class ViaPointBackend:
 
     @torch.no_grad()
     def evaluate(self, actions: torch.Tensor) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """All N actions (N, n) as one batched roll-out, costed by the task's
-        :func:`~torchdmp.tasks.viapoint.viapoint_costs` and the control cost ½θᵀRθ of
-        :func:`~torchdmp.pi2_updates.control_cost` (as :func:`evaluate` adds it)."""
+        """All N actions (N, n) as one batched roll-out, costed by the task's own
+        :func:`~torchdmp.tasks.viapoint.evaluate` (each policy with its own control cost
+        ½θᵀRθ)."""
         with self.layout.assigned(actions):
-            rollout = self.sequence()  # (N, T_d, 3) per primitive
-            costs = viapoint_costs(rollout, self.config)  # (N, 2, T)
-            control = []
-            for prim, out in zip(self.sequence.primitives, rollout.primitives, strict=True):
-                theta = prim.theta.expand(actions.shape[0], *prim.theta.shape[-2:])  # (N, 3, B)
-                zero = torch.zeros(1, *theta.shape[1:], dtype=theta.dtype)
-                per_member = torch.func.vmap(
-                    lambda th, act=out.activations, z=zero: control_cost(
-                        th, z, act, self.config.control_cost
-                    )[0]
-                )
-                control.append(per_member(theta))  # (N, T)
-        totals = ViapointCosts(costs.viapoint, costs.velocity, torch.stack(control, -2)).totals()
+            _, costs = evaluate(self.sequence, self.config)  # (N, 2, T) each, θ batched
+        totals = costs.totals()
         components = {"cost": totals["total"].numpy().copy()}  # (N,)
         components.update({name: totals[name].numpy().copy() for name in _TERMS})  # (N, 2)
         return components["cost"], components
