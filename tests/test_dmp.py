@@ -376,7 +376,7 @@ def test_the_settling_phase_is_the_free_critically_damped_spring() -> None:
     for d in range(2):
         y0 = float(out.positions[n, d] - dmp.goal[d].detach())
         yd0 = float(out.velocities[n, d])
-        expected = float(dmp.goal[d]) + critically_damped(t, y0, yd0, omega)
+        expected = float(dmp.goal.detach()[d]) + critically_damped(t, y0, yd0, omega)
         np.testing.assert_allclose(out.positions[n:, d].detach().numpy(), expected, atol=1e-12)
 
 
