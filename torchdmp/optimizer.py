@@ -69,6 +69,17 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
+def cost_summary(total_costs: torch.Tensor) -> str:
+    """'min …, mean …, max …' of the finite costs of a step (for result reprs)."""
+    finite = total_costs[torch.isfinite(total_costs)]
+    if not finite.numel():
+        return "none finite"
+    return (
+        f"min {_fmt(finite.min().item())}, mean {_fmt(finite.mean().item())}, "
+        f"max {_fmt(finite.max().item())}"
+    )
+
+
 def _fmt_sigma(sigma: torch.Tensor) -> str:
     values = sigma.tolist()
     if len(set(values)) == 1:
@@ -108,14 +119,7 @@ class RolloutResult:
 
     def __repr__(self) -> str:
         k, d = self.costs.shape
-        finite = self.total_costs[torch.isfinite(self.total_costs)]
-        if finite.numel():
-            costs = (
-                f"min {_fmt(finite.min().item())}, mean {_fmt(finite.mean().item())}, "
-                f"max {_fmt(finite.max().item())}"
-            )
-        else:
-            costs = "none finite"
+        costs = cost_summary(self.total_costs)
         ess = _fmt(float(self.effective_sample_size.reshape(-1)[0]))
         return (
             f"{type(self).__name__}(K={k}, D={d}, total_costs: {costs}, "

@@ -13,7 +13,7 @@ import torch
 from torchdmp import _checks
 from torchdmp import pi2_updates as upd
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, TorchDMPWarning
-from torchdmp.optimizer import GROUP_KEYS, RolloutOptimizer, _fmt
+from torchdmp.optimizer import GROUP_KEYS, RolloutOptimizer, _fmt, cost_summary
 from torchdmp.pibb import bounded_covariance
 
 __all__ = ["FAST_PATH_BOUND", "GROUP_KEYS", "PI2", "STRATEGIES", "PI2Result", "Strategy"]
@@ -67,14 +67,7 @@ class PI2Result:
 
     def __repr__(self) -> str:
         k, d = self.costs.shape
-        finite = self.total_costs[torch.isfinite(self.total_costs)]
-        if finite.numel():
-            costs = (
-                f"min {_fmt(finite.min().item())}, mean {_fmt(finite.mean().item())}, "
-                f"max {_fmt(finite.max().item())}"
-            )
-        else:
-            costs = "none finite"
+        costs = cost_summary(self.total_costs)
         ess = ", ".join(_fmt(v) for v in self.effective_sample_size.tolist())
         return (
             f"PI2Result(K={k}, D={d}, total_costs: {costs}, n_invalid={self.n_invalid}, "
