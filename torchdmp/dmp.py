@@ -291,10 +291,6 @@ class DMP(nn.Module):
             ) from err
         self._masters = masters
         self._times = self.time.tolist()  # the sample times as the coupling term sees them
-        # |Φ^i| and Σ_j |forced response| bound the roll-out from the inputs' magnitudes
-        free = masters["_free"].abs().sum(-1).amax()
-        forced = masters["_forced_basis"].abs().sum(-1).amax()
-        self._free_gain, self._forced_gain = float(free), float(forced)
         # per output: max_t Σ_j<B |M_o[t, j]|, then max_t |M_o[t, j]| for x₀, g and ẋ₀
         outputs = masters["_outputs"].abs()  # (4, T, B + 3)
         shape_gain = outputs[..., :n_basis].sum(-1).amax(-1, keepdim=True)  # (4, 1)
@@ -493,7 +489,9 @@ class DMP(nn.Module):
             else:
                 checked = _checks.data_checks_apply(theta, goal, start, v_start)
                 if checked:
-                    self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
+                    self._check_finite_inputs(
+                        theta=theta, goal=goal, start=start, start_velocity=v_start
+                    )
                 forcing = self.forcing(theta, goal, start)  # (*batch, T, D)
                 y, v, c = self._stepwise(theta, goal, start, v_start, forcing, coupling)
                 tau = self.tau
@@ -589,7 +587,7 @@ class DMP(nn.Module):
         largest = torch.finfo(a.dtype).max
         if not all(map(math.isfinite, (shape_peak, x0_peak, goal_peak, v_peak))):
             # names the argument with NaN or inf, or reports that finite inputs overflow
-            self._output_bound(theta=theta, goal=goal, start=start, start_velocity=v_start)
+            self._check_finite_inputs(theta=theta, goal=goal, start=start, start_velocity=v_start)
             amp = float((goal - start).detach().abs().max())
             raise NonFiniteError(
                 f"the roll-out overflows {a.dtype}: theta (|θ| up to "
@@ -645,36 +643,16 @@ class DMP(nn.Module):
                 f"{max(1, free // (2 * per_rollout))} roll-outs"
             )
 
-    def _output_bound(self, **args: torch.Tensor) -> float:
-        """Check the arguments for NaN and inf (one host sync for all) and return an upper
-        bound of |outputs| and |intermediate results| from their magnitudes.
-
-        Per roll-out, |y_i|, |v_i| ≤ max_i ‖Φ^i‖ max(|y₀|, |v₀|) + max_i Σ_j |F_ij| κ max|θ| a,
-        a = max|g − x₀| (1 with ``amplitude="none"``), F the forced basis response; the
-        accelerations follow from Eq. 1. Cost: one pass over each argument, none over the
-        (*batch, T, n_dims) outputs.
-        """
+    def _check_finite_inputs(self, **args: torch.Tensor) -> None:
+        """Raise :class:`NonFiniteError` naming the first argument with NaN or inf (one
+        host sync for all of them)."""
         names = [name for name, t in args.items() if t.numel() > 0]
         if not names:
-            return 0.0
-        extremes = torch.stack(
-            [torch.stack(torch.aminmax(args[name].detach())) for name in names]
-        ).tolist()
-        largest = {}
-        for name, (lo, hi) in zip(names, extremes, strict=True):
-            if not (math.isfinite(lo) and math.isfinite(hi)):
+            return
+        finite = torch.stack([torch.isfinite(args[name].detach()).all() for name in names])
+        for name, ok in zip(names, finite.tolist(), strict=True):
+            if not ok:
                 raise NonFiniteError(f"{name} must be finite, but it contains NaN or inf")
-            largest[name] = max(-lo, hi)
-        theta = largest.get("theta", 0.0)
-        goal, start = largest.get("goal", 0.0), largest.get("start", 0.0)
-        gap = goal + start  # ≥ |g − x₀| and |x₀ − g|
-        amp = gap if self.amplitude == "goal-start" else 1.0
-        drive = self.forcing_gain * theta * amp  # ≥ |f|
-        state = self._free_gain * max(gap, self.tau * largest.get("start_velocity", 0.0))
-        z = state + self._forced_gain * drive
-        inner = (self.alpha + 1.0) * (self.beta + 1.0) * z + drive  # ≥ |α(−βy − v) + u|
-        shape = max(1.0, self.forcing_gain) * theta * max(1.0, self._forced_gain)
-        return max(goal + z, z / self.tau, inner, inner / self.tau**2, drive, shape)
 
     def _check_overflow(
         self,
@@ -856,7 +834,7 @@ class DMP(nn.Module):
 
     def _arg(self, name: str, value: torch.Tensor, suffix: tuple[int, ...]) -> torch.Tensor:
         """``value`` on the module's device and dtype with trailing shape ``suffix`` (its
-        finiteness is checked by :meth:`_output_bound`, once for all arguments)."""
+        finiteness is checked once for all arguments, in :meth:`forward`)."""
         return _checks.as_tensor(name, value, like=self.time, shape_suffix=suffix)
 
     # ------------------------------------------------------------------ imitation
