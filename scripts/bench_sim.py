@@ -126,9 +126,11 @@ def reach_targets(k: int, n: int) -> torch.Tensor:
 
 
 def compare_coupled_rollout(k: int, repeats: int) -> dict[str, float]:
-    """DMP 2 of pick-and-place with its avoidance coupling, K roll-outs: the numpy loop with
-    the fused field against the torch loop with the per-box torch formula, interleaved."""
-    from torchdmp import _stepping
+    """DMP 2 of pick-and-place with its avoidance coupling, K roll-outs, interleaved: the
+    torch loop with the per-box torch formula ("old"), the numpy loop with the fused numpy
+    field ("numpy", bit-identical to old), and the numpy loop with the compiled field
+    ("new" where numba is installed, equal to round-off)."""
+    from torchdmp import _jit, _stepping
     from torchdmp.tasks.pick_and_place import (
         PickAndPlaceConfig,
         SceneGeometry,
@@ -148,36 +150,39 @@ def compare_coupled_rollout(k: int, repeats: int) -> dict[str, float]:
     )
     goal = dmp.goal.detach() + 0.02 * torch.randn(k, 7, generator=gen, dtype=torch.float64) * mask
     start = sequence[0].goal.detach().expand(k, 7)
-    coupling = avoidance_coupling(
-        geometry, start[:, 2] - geometry.source_top, AvoidanceField(), config.release_time
-    )
+    offset = start[:, 2] - geometry.source_top
+    couplings = {
+        "numpy": avoidance_coupling(geometry, offset, AvoidanceField(), config.release_time),
+        "new": avoidance_coupling(geometry, offset, AvoidanceField(), config.release_time),
+    }
+    couplings["numpy"].compiled = False
+    base = couplings["numpy"]
 
     class TorchOnly:  # the same coupling without its numpy implementation
-        until = coupling.until
+        until = base.until
 
         def __call__(self, t, x, xd):
-            return coupling(t, x, xd)
+            return base(t, x, xd)
 
-    torch_only = TorchOnly()
+    couplings["old"] = TorchOnly()
 
-    def run(new: bool):
-        _stepping.ENABLED = new
+    def run(name: str):
+        _stepping.ENABLED = name != "old"
         try:
             with torch.no_grad():
-                return dmp(
-                    theta=theta, goal=goal, start=start, coupling=coupling if new else torch_only
-                )
+                return dmp(theta=theta, goal=goal, start=start, coupling=couplings[name])
         finally:
             _stepping.ENABLED = True
 
-    old, new = run(False), run(True)
-    same = all(
-        torch.equal(getattr(old, name), getattr(new, name))
-        for name in ("positions", "velocities", "accelerations", "coupling")
+    fields = ("positions", "velocities", "accelerations", "coupling")
+    out = {name: run(name) for name in ("old", "numpy", "new")}
+    same = all(torch.equal(getattr(out["old"], f), getattr(out["numpy"], f)) for f in fields)
+    worst = max(
+        float((getattr(out["old"], f) - getattr(out["new"], f)).abs().max()) for f in fields
     )
     n_coupled = sum(1 for t in dmp.time.tolist() if t < config.release_time - 1e-9 * dmp.dt)
     t = median_times(
-        {"old": lambda: run(False), "new": lambda: run(True)},
+        {name: (lambda n=name: run(n)) for name in ("old", "numpy", "new")},
         max(3, repeats),
         clock=time.process_time,
     )
@@ -185,12 +190,16 @@ def compare_coupled_rollout(k: int, repeats: int) -> dict[str, float]:
         "K": k,
         "coupled_steps": n_coupled,
         "samples": dmp.n_samples,
+        "compiled": _jit.AVAILABLE,
         "rollout_old_s": t["old"],
+        "rollout_numpy_s": t["numpy"],
         "rollout_new_s": t["new"],
         "per_step_old_us": 1e6 * t["old"] / n_coupled,
+        "per_step_numpy_us": 1e6 * t["numpy"] / n_coupled,
         "per_step_new_us": 1e6 * t["new"] / n_coupled,
         "speedup": t["old"] / t["new"],
         "bit_identical": same,
+        "compiled_max_abs_diff": worst,
     }
 
 
@@ -300,7 +309,7 @@ def session_breakdown(n_updates: int, out: Path) -> dict[str, object]:
     rpp.write_figures(out, results, sessions, tasks)
     end_figures = (time.perf_counter() - w, time.process_time() - c)
     w, c = time.perf_counter(), time.process_time()
-    videos = rpp.videos_or_warning(out, sessions, tasks, jobs=2)  # as with --jobs 2
+    videos = rpp.videos_or_warning(out, sessions, tasks)
     end_videos = (time.perf_counter() - w, time.process_time() - c)
     phases.wall, phases.cpu, phases.calls = session_phases
     phases.add("end_figures", *end_figures)
@@ -379,9 +388,13 @@ def main() -> None:
     print(
         f"coupled roll-out of DMP 2, K={coupled['K']}, {coupled['coupled_steps']} coupled steps "
         "(CPU time): "
-        f"torch loop {coupled['per_step_old_us']:.1f} us/step, numpy loop "
-        f"{coupled['per_step_new_us']:.1f} us/step ({coupled['speedup']:.1f}x), "
-        f"bit-identical: {coupled['bit_identical']}"
+        f"torch loop {coupled['per_step_old_us']:.1f} us/step; numpy loop, numpy field "
+        f"{coupled['per_step_numpy_us']:.1f} us/step (bit-identical: "
+        f"{coupled['bit_identical']}); numpy loop, "
+        f"{'compiled' if coupled['compiled'] else 'numpy (numba absent)'} field "
+        f"{coupled['per_step_new_us']:.1f} us/step ({coupled['speedup']:.1f}x the torch loop, "
+        f"max |diff| {coupled['compiled_max_abs_diff']:.1e}); target 40 us/step: "
+        f"{'met' if coupled['per_step_new_us'] <= 40 else 'NOT met'}"
     )
     if args.session or args.session_only:
         row = session_breakdown(args.updates, args.out.parent / "bench_sim_session")

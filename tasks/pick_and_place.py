@@ -242,9 +242,10 @@ class AvoidanceCoupling:
 
     Calling it evaluates the torch formula (:func:`~torchdmp.tasks.avoidance.cylinder_box_vectors`
     and :func:`~torchdmp.tasks.avoidance.avoidance_acceleration`); :meth:`numpy`, which the
-    DMP's roll-out uses where no gradient flows, gives the same numbers bit for bit with the
-    fused field (:class:`~torchdmp.tasks.avoidance.FusedAvoidance`). ``until``: zero from then
-    on (see :data:`torchdmp.dmp.Coupling`).
+    DMP's roll-out uses where no gradient flows, evaluates the fused field
+    (:class:`~torchdmp.tasks.avoidance.FusedAvoidance`): the same numbers bit for bit with
+    ``compiled=False``, to round-off with its compiled kernel (the default where numba is
+    installed). ``until``: zero from then on (see :data:`torchdmp.dmp.Coupling`).
     """
 
     def __init__(
@@ -253,11 +254,13 @@ class AvoidanceCoupling:
         grasp_offset: torch.Tensor,
         field: AvoidanceField,
         until: float = math.inf,
+        compiled: bool | None = None,
     ) -> None:
         self.geometry = geometry
         self.grasp_offset = torch.as_tensor(grasp_offset)
         self.field = field
         self.until = until
+        self.compiled = compiled
         self._boxes: dict = {}  # (dtype, device) -> shelves on it, converted once
         self._fused: FusedAvoidance | None = None
         self._offset_np: np.ndarray | None = None
@@ -286,17 +289,15 @@ class AvoidanceCoupling:
         """:meth:`__call__` on numpy arrays (float64: fused; else via the torch formula)."""
         if x.dtype != np.float64:
             return self(t, torch.from_numpy(x), torch.from_numpy(xd)).numpy()
-        out = np.zeros(x.shape)
         if t >= self.until - 1e-9:
-            return out
+            return np.zeros(x.shape)
         if self._fused is None:
             g = self.geometry
-            self._fused = FusedAvoidance(g.centres, g.half_sizes, g.radius, g.exempt, self.field)
+            self._fused = FusedAvoidance(
+                g.centres, g.half_sizes, g.radius, g.exempt, self.field, compiled=self.compiled
+            )
             self._offset_np = self.grasp_offset.detach().cpu().numpy().astype(np.float64)
-        low = x[..., :3].copy()
-        low[..., 2] -= self._offset_np
-        out[..., :3] = self._fused(low, low[..., 2] + self.geometry.height)
-        return out
+        return self._fused.held(x, self._offset_np, self.geometry.height)
 
 
 def demonstration(config: PickAndPlaceConfig, geometry: SceneGeometry):

@@ -397,7 +397,7 @@ def write_figures(
 
 
 def _render_video(path: Path, qpos) -> str:
-    """One GIF, written atomically (also in a worker process)."""
+    """One GIF, written atomically."""
     from torchdmp.checkpoint import temporary_path
     from torchdmp.robot.render import render_rollout_gif
 
@@ -417,10 +417,9 @@ def write_videos(
     out: Path,
     sessions: dict[str, list[SessionResult]],
     tasks: dict[str, PickAndPlaceTask],
-    jobs: int = 1,
 ) -> list[str]:
-    """The initial and learned motions of seed 0, up and down, as GIFs (rendered in ``jobs``
-    processes: rendering is most of the time)."""
+    """The initial and learned motions of seed 0, up and down, as GIFs (draft-quality frames:
+    about 4 s for the four videos, less than starting worker processes would cost)."""
     videos = []
     for n in ("up-hierarchical", "down-hierarchical"):
         if n not in sessions:
@@ -429,27 +428,14 @@ def write_videos(
         for label, seq in (("initial", task.make_sequence()), ("learned", sessions[n][0].sequence)):
             outcome = task.world.run(seq)
             path = out / f"video_{n.split('-')[0]}_{label}.gif"
-            videos.append((path, outcome.execution.qpos[0].numpy()))
-    if jobs == 1 or len(videos) < 2:
-        return [_render_video(path, q) for path, q in videos]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    workers = min(jobs, len(videos))
-    with ProcessPoolExecutor(
-        workers,
-        mp_context=mp.get_context("spawn"),
-        initializer=_worker_init,
-        initargs=(os.getpid(),),
-    ) as pool:
-        return list(pool.map(_render_video, *zip(*videos, strict=True)))
+            videos.append(_render_video(path, outcome.execution.qpos[0].numpy()))
+    return videos
 
 
 def videos_or_warning(
     out: Path,
     sessions: dict[str, list[SessionResult]],
     tasks: dict[str, PickAndPlaceTask],
-    jobs: int = 1,
 ) -> list[str]:
     """:func:`write_videos`, or one warning line when this machine cannot render (no
     display and no EGL/OSMesa): the learning's results are kept either way."""
@@ -458,7 +444,7 @@ def videos_or_warning(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # GLFW's own multi-line warnings
-            return write_videos(out, sessions, tasks, jobs)
+            return write_videos(out, sessions, tasks)
     except Exception as err:  # mujoco.FatalError, OpenGL import errors, ...
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(
@@ -677,7 +663,7 @@ def main(argv: list[str] | None = None) -> int:
     results["config"] = run_config(base, sessions)
     atomic_write_json(out / "results.json", results)
     write_figures(out, results, sessions, tasks)
-    videos = [] if args.no_video else videos_or_warning(out, sessions, tasks, args.jobs)
+    videos = [] if args.no_video else videos_or_warning(out, sessions, tasks)
     print_table(results)
     learned = [t for ts in timing.values() for t in ts]
     elapsed = time.perf_counter() - start

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from torchdmp import _checks
+from torchdmp._jit import kernel
 
 #: dtypes numpy computes exactly as torch does
 NUMPY_DTYPES = (torch.float32, torch.float64)
@@ -101,6 +102,13 @@ def coupled_steps(
     fast = getattr(coupling, "numpy", None)
     fast = fast if callable(fast) else None
     tmp = np.empty((2, *batch), dtype=dtype)
+    step = _step_kernel if _step_kernel is not None and len(batch) > 0 else None
+    if step is not None:  # flat (2, M) views for the compiled step (same operations)
+        coef = np.stack([p_y.reshape(2), p_v.reshape(2), k_c.reshape(2)])  # (3, 2)
+        z2, cs2 = z.reshape(n_steps + 1, 2, -1), cs.reshape(n_steps, -1)
+        f_now2 = np.ascontiguousarray(np.broadcast_to(f_now, (n_next, 2, *batch)))
+        f_next2 = np.ascontiguousarray(np.broadcast_to(f_next, (n_next, 2, *batch)))
+        f_now2, f_next2 = f_now2.reshape(n_next, 2, -1), f_next2.reshape(n_next, 2, -1)
     with np.errstate(all="ignore"):  # non-finite values are reported once, at the end
         for i in range(n_steps):
             y, v = z[i, 0], z[i, 1]
@@ -114,7 +122,9 @@ def coupled_steps(
                 c = check(coupling(times[i], torch.from_numpy(x), torch.from_numpy(xd)), times[i])
                 c = c.detach().numpy()
             cs[i] = c
-            if i < n_next:
+            if i < n_next and step is not None:
+                step(coef, z2[i], f_now2[i], f_next2[i], cs2[i], z2[i + 1])
+            elif i < n_next:
                 nxt = z[i + 1]
                 np.multiply(p_y, y, out=nxt)
                 np.multiply(p_v, v, out=tmp)
@@ -137,3 +147,17 @@ def first_non_finite(values: np.ndarray) -> int | None:
     if finite.all():
         return None
     return int(np.argmin(finite))
+
+
+@kernel()
+def _step_kernel(coef, z, f_now, f_next, c, out):  # pragma: no cover (compiled)
+    """One step of :func:`coupled_steps` compiled: ``out[r] = Φ_r0 y + Φ_r1 v + Γ₀f_i + Γ₁f_{i+1}
+    + Γ_c c`` for the rows r = 0 (y) and 1 (v), on flat (2, M) state and forcing views and
+    (M,) coupling values, with ``coef`` (3, 2) holding (Φ_·0, Φ_·1, Γ_c). The same
+    floating-point operations in the same order as the numpy step, so the same numbers bit
+    for bit (no fast-math: nothing is fused or reordered)."""
+    m = z.shape[1]
+    for r in range(2):
+        a, b, k = coef[0, r], coef[1, r], coef[2, r]
+        for j in range(m):
+            out[r, j] = a * z[0, j] + b * z[1, j] + f_now[r, j] + f_next[r, j] + k * c[j]

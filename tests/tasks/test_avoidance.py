@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -135,7 +136,7 @@ def test_fused_field_equals_the_per_box_formula_bit_for_bit(exempt) -> None:
     low[3::7, 2] = 0.505  # sunk 5 mm into shelf 1
     exempt_t = torch.tensor(exempt)
     expected = _torch_field(low, CENTRES, HALVES, exempt_t)
-    fused = FusedAvoidance(CENTRES, HALVES, R, exempt_t)
+    fused = FusedAvoidance(CENTRES, HALVES, R, exempt_t, compiled=False)
     got = torch.from_numpy(fused(low.numpy(), (low[:, 2] + H).numpy()))
     assert (got == expected).all()
     assert (expected != 0).any(-1).float().mean() > 0.3  # the field acts on many poses
@@ -144,3 +145,36 @@ def test_fused_field_equals_the_per_box_formula_bit_for_bit(exempt) -> None:
     assert (torch.from_numpy(got2).reshape(n, 3) == expected).all()
     one = fused(low[3].numpy(), (low[3, 2] + H).numpy())
     assert one.shape == (3,) and (torch.from_numpy(one) == expected[3]).all()
+
+
+@pytest.mark.parametrize("exempt", [(False, False), (True, False), (True, True)])
+def test_compiled_field_equals_the_per_box_formula_to_round_off(exempt) -> None:
+    """The numba kernel against the torch formula on the poses of the bit-for-bit test (faces,
+    edges, sunk into a shelf), to round-off; poses touching a face take the Python branch."""
+    pytest.importorskip("numba")
+    from torchdmp import _jit
+
+    if not _jit.AVAILABLE:
+        pytest.skip("compiled kernels disabled (TORCHDMP_JIT=0)")
+    gen = torch.Generator().manual_seed(1)
+    n = 4000
+    low = torch.rand(n, 3, generator=gen, dtype=F64) * torch.tensor([1.2, 0.7, 1.0]) - torch.tensor(
+        [0.6, -0.35, 0.1]
+    )
+    low[::7, 2] = 0.51
+    low[1::7, 2] = 0.89 - H
+    low[2::7, 1] = 0.6 - R
+    low[3::7, 2] = 0.505
+    exempt_t = torch.tensor(exempt)
+    expected = _torch_field(low, CENTRES, HALVES, exempt_t)
+    fused = FusedAvoidance(CENTRES, HALVES, R, exempt_t, compiled=True)
+    got = torch.from_numpy(fused(low.numpy(), (low[:, 2] + H).numpy()))
+    torch.testing.assert_close(got, expected, rtol=0.0, atol=1e-13)
+    assert ((got == 0) == (expected == 0)).all()  # the same poses outside the field's reach
+    touching = (low[:, 2] == 0.51) | (low[:, 2] == 0.505)
+    assert (expected[touching] != 0).any()  # the contact branch was exercised
+    # NaN propagates (a diverging roll-out is reported, not hidden)
+    bad = low[:3].clone()
+    bad[1, 0] = float("nan")
+    out = fused(bad.numpy(), (bad[:, 2] + H).numpy())
+    assert np.isnan(out[1]).all() and np.isfinite(out[[0, 2]]).all()

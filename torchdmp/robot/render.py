@@ -7,6 +7,7 @@ with Pillow (no ffmpeg needed).
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import mujoco
@@ -16,6 +17,9 @@ from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.robot.model import HAND_OPEN, REST_POSTURE, load_scene_model
 
 __all__ = ["render_frames", "render_rollout_gif", "render_scene_png", "rest_qpos"]
+
+#: render qualities of :func:`render_frames`
+QUALITIES = ("full", "draft")
 
 
 def rest_qpos(model: mujoco.MjModel) -> np.ndarray:
@@ -45,19 +49,29 @@ def render_frames(
     camera: str = "overview",
     width: int = 640,
     height: int = 480,
+    quality: str = "full",
 ) -> np.ndarray:
     """Render one RGB frame per row of ``qpos``.
 
     Args:
         qpos: (N, nq) or (nq,) MuJoCo configurations of the scene model.
-        model: the scene model (default: the shipped one).
+        model: the scene model (default: the shipped one; a given model is not modified).
         camera: a camera name of the scene ("overview" or "side").
         width, height: image size in pixels (at most 1280 x 960).
+        quality: "full" (the model's shadows, floor reflection and multisampling) or
+            "draft" (none of them: about 9 times faster with a software OpenGL, where
+            the shadow pass is most of a frame; the scene's geometry and colours are the
+            same).
 
     Returns:
         (N, height, width, 3) uint8 images (N = 1 for a single qpos).
     """
+    if quality not in QUALITIES:
+        raise InvalidArgumentError(f"quality must be one of {QUALITIES}, got {quality!r}")
     m = load_scene_model() if model is None else model
+    if quality == "draft" and m.vis.quality.offsamples:
+        m = copy.deepcopy(m)  # the multisampling is a property of the model's offscreen buffer
+        m.vis.quality.offsamples = 0
     q = np.atleast_2d(np.asarray(qpos, dtype=np.float64))
     if q.ndim != 2 or q.shape[1] != m.nq:
         raise InvalidArgumentError(f"qpos must have shape (N, {m.nq}) or ({m.nq},), got {q.shape}")
@@ -73,6 +87,9 @@ def render_frames(
             d.qpos[:] = row
             mujoco.mj_forward(m, d)
             renderer.update_scene(d, camera=camera)
+            if quality == "draft":
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
             frames[i] = renderer.render()
     finally:
         renderer.close()
@@ -108,6 +125,7 @@ def render_rollout_gif(
     camera: str = "overview",
     width: int = 480,
     height: int = 360,
+    quality: str = "draft",
 ) -> Path:
     """Write an animated GIF of one roll-out.
 
@@ -116,6 +134,9 @@ def render_rollout_gif(
         qpos: (T, nq) configurations sampled every ``control_dt`` (e.g.
             ``ExecutionResult.qpos[k]``).
         fps: frame rate of the GIF; every ``round(1 / (fps * control_dt))``-th sample is drawn.
+        quality: as in :func:`render_frames`; "draft" by default (a GIF's 256 colours band
+            soft shadows anyway). Each frame gets its own palette (Pillow's fast octree
+            quantizer, about 10 times faster than its default median cut).
     """
     from PIL import Image
 
@@ -125,10 +146,10 @@ def render_rollout_gif(
     if fps <= 0:
         raise InvalidArgumentError(f"fps must be > 0, got {fps}")
     stride = max(1, round(1.0 / (fps * control_dt)))
-    frames = render_frames(q[::stride], camera=camera, width=width, height=height)
+    frames = render_frames(q[::stride], camera=camera, width=width, height=height, quality=quality)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    images = [Image.fromarray(f) for f in frames]
+    images = [Image.fromarray(f).quantize(method=Image.Quantize.FASTOCTREE) for f in frames]
     images[0].save(
         out,
         save_all=True,
