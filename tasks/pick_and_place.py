@@ -639,6 +639,7 @@ def _member(goal: torch.Tensor, index: int) -> torch.Tensor:
 def draw_side_view(ax, geometry: SceneGeometry, paths, title: str, object_lines: bool = True):
     """End-effector paths in the y–z plane (Figs. 10, 12): shelves as grey bars, segments where
     obstacle avoidance is active in red, the object's base (moving up) or top (down) at 30 Hz."""
+    from matplotlib.collections import LineCollection
     from matplotlib.patches import Rectangle
 
     for box in geometry.scene.shelves:
@@ -651,14 +652,17 @@ def draw_side_view(ax, geometry: SceneGeometry, paths, title: str, object_lines:
         active = avoid[0].norm(dim=-1) > 0  # (T₂,)
         y2, z2 = x[n1:, 1], x[n1:, 2]
         ax.scatter(y2[active], z2[active], s=2, color="tab:red", zorder=3)
-        if object_lines:
+        if object_lines:  # one collection of segments (a plot call each costs ~1 ms)
             offset = float(rollout[0].positions[0, -1, 2]) - geometry.source_top
             up = geometry.target_top > geometry.source_top
-            for i in range(0, len(y2), 10):  # 30 Hz
-                base = float(z2[i]) - offset
-                end = base + (0.03 if up else -0.03) + (0.0 if up else geometry.height)
-                start = base if up else base + geometry.height
-                ax.plot([y2[i], y2[i]], [start, end], color=colour, lw=0.4, alpha=0.6)
+            # at 30 Hz, a 3 cm mark up from the object's base (moving up) or down from its top
+            start = z2[::10] - offset + (0.0 if up else geometry.height)
+            end = start + (0.03 if up else -0.03)
+            y = y2[::10]
+            segments = torch.stack([torch.stack([y, start], -1), torch.stack([y, end], -1)], 1)
+            ax.add_collection(
+                LineCollection(segments.numpy(), colors=colour, linewidths=0.4, alpha=0.6)
+            )
     ax.set_xlim(0.45, 1.15)
     ax.set_ylim(-0.2, 1.05)
     ax.set_aspect("equal")
