@@ -22,7 +22,11 @@ The sequential loops of :meth:`TaskSpaceMapper.map` and :meth:`TaskSpaceMapper.s
 (one tiny (K, 7) batch per step) evaluate J and x with
 :class:`~torchdmp.robot.serial_chain.SerialChain`, a lean numpy copy of that chain, and do
 the per-step linear algebra in numpy; on such small arrays this is 7-10x faster per step than
-pytorch-kinematics' generic torch FK and agrees with it to round-off. The public
+pytorch-kinematics' generic torch FK and agrees with it to round-off. With numba
+(:mod:`torchdmp._jit`) and a float64 mapper, the time loop of :meth:`TaskSpaceMapper.map` runs
+instead as one compiled call, :func:`torchdmp.robot._ik_kernel.track`: the same equations for
+all T steps of all K roll-outs, 15-20x faster again (a few microseconds per step for K = 6),
+agreeing with the numpy loop to round-off (~1e-15 rad; not bit for bit). The public
 :meth:`~TaskSpaceMapper.forward` / :meth:`~TaskSpaceMapper.jacobian` and the error reports
 still use pytorch-kinematics.
 """
@@ -38,6 +42,7 @@ import torch
 
 from torchdmp import _checks
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, UnreachableError
+from torchdmp.robot._ik_kernel import track as _track_kernel
 from torchdmp.robot.model import (
     GRASP_SITE,
     REST_POSTURE,
@@ -553,20 +558,83 @@ class TaskSpaceMapper:
     def _track_lean(
         self, q_start: torch.Tensor, targets: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_track_reference` in numpy with the lean chain (same steps, round-off apart)."""
-        const = self._loop_constants()
-        k, n_steps = targets.shape[:2]
+        """:meth:`_track_reference` with the lean chain (same steps, round-off apart): the
+        compiled loop :meth:`_track_compiled` when numba is in use and the chain computes in
+        float64, else the numpy loop :meth:`_track_numpy`."""
+        q0 = q_start.detach().cpu().numpy()  # (K, 7)
         goal = targets.detach().cpu().numpy()  # (K, T, 3)
+        if _track_kernel is not None and self.lean_chain.dtype == np.float64:
+            qs, unclipped, _ = self._track_compiled(q0, goal)
+        else:
+            qs, unclipped = self._track_numpy(q0, goal)
+        clamped = (qs[:, :-1] != unclipped[:, :-1]).any(axis=-1)  # (K, T)
+        q_all = torch.from_numpy(qs).to(dtype=self.dtype, device=self.device)
+        return q_all, torch.from_numpy(clamped).to(device=self.device)
+
+    def _track_numpy(self, q0: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The loop of :meth:`_track_lean` in numpy, one :meth:`_step_velocity_lean` per step;
+        q0 (K, 7), goal (K, T, 3) -> (q (K, T + 1, 7), q_t + qd_t dt before the clip
+        (K, T + 1, 7), whose first row is q0)."""
+        const = self._loop_constants()
+        k, n_steps = goal.shape[:2]
         qs = np.empty((k, n_steps + 1, 7), dtype=self.lean_chain.dtype)  # (K, T + 1, 7)
         unclipped = np.empty_like(qs)  # (K, T + 1, 7) q_t + qd_t dt before the clip
-        q = qs[:, 0] = unclipped[:, 0] = q_start.detach().cpu().numpy()
+        q = qs[:, 0] = unclipped[:, 0] = q0
         for t in range(n_steps):
             qd = self._step_velocity_lean(q, goal[:, t], self.dt, const)
             step = unclipped[:, t + 1] = q + qd * self.dt
             q = qs[:, t + 1] = np.minimum(np.maximum(step, const.lower), const.upper)
-        clamped = (qs[:, :-1] != unclipped[:, :-1]).any(axis=-1)  # (K, T)
-        q_all = torch.from_numpy(qs).to(dtype=self.dtype, device=self.device)
-        return q_all, torch.from_numpy(clamped).to(device=self.device)
+        return qs, unclipped
+
+    def _track_compiled(
+        self, q0: np.ndarray, goal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The loop of :meth:`_track_numpy` in one call of the numba kernel
+        :func:`torchdmp.robot._ik_kernel.track` (float64): the same equations, to round-off
+        (the kernel multiplies the chain's frames in another order, solves by Cholesky
+        instead of LU and finds s_min by Jacobi rotations instead of LAPACK). Returns
+        (q, unclipped, singular): as :meth:`_track_numpy`, and (K, T) bool, True where a
+        step took the singular damping (s_min <= eps)."""
+        if _track_kernel is None:
+            raise RuntimeError("the compiled IK loop needs numba (torchdmp._jit)")
+        const = self._loop_constants()
+        chain = self.lean_chain
+        k, n_steps = goal.shape[:2]
+
+        def arr(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a, dtype=np.float64)
+
+        qs = np.empty((k, n_steps + 1, chain.n_joints))  # (K, T + 1, 7)
+        unclipped = np.empty_like(qs)
+        singular = np.zeros((k, n_steps), dtype=np.bool_)  # (K, T)
+        _track_kernel(
+            arr(q0),
+            arr(goal),
+            arr(chain.offsets),
+            arr(chain._a_sin),
+            arr(chain._a_cos),
+            arr(chain.tool),
+            arr(chain.axes),
+            chain._z_axes,
+            arr(const.orientation_map),
+            arr(const.rest_posture),
+            arr(const.lower),
+            arr(const.upper),
+            arr(const.zone_lower),
+            arr(const.zone_upper),
+            const.zones_disjoint,
+            self.dt,
+            self.orientation_gain,
+            self.null_gain,
+            self.limit_gain,
+            self.damping**2,
+            self.singular_damping**2,
+            self.singular_threshold**2,
+            qs,
+            unclipped,
+            singular,
+        )
+        return qs, unclipped, singular
 
     def _initial_guess(self, q_guess: object, k: int, name: str) -> torch.Tensor:
         if q_guess is None:
