@@ -4,9 +4,13 @@ the coupled DMP roll-out, and one pick-and-place learning session broken down by
 Usage: python scripts/bench_sim.py [--out runs/bench_sim.json] [--repeats 3] [--threads N]
        [--skip-sim] [--session] [--updates 12] [--session-only]
 
-Section 4 times TaskSpaceMapper.map (K = 6, T = 1200: 4 s at 300 Hz) with the lean numpy
-loop against the original pytorch-kinematics loop (``_reference_loops``) in the same run,
-interleaved, and reports the ratio and the largest differences of q, qd, qdd.
+Section 4 times TaskSpaceMapper.map and its sequential loop alone (K = 6, T = 1200: 4 s at
+300 Hz) three ways in the same run, interleaved: the original pytorch-kinematics loop
+(``_reference_loops``), the lean numpy loop and the compiled numba kernel
+(torchdmp.robot._ik_kernel), and reports the ratios, the per-step times, the largest
+differences of q, qd, qdd (numpy against pytorch-kinematics, kernel against numpy), and the
+kernel's first call in fresh interpreters (compilation with an empty numba cache, loading
+with a filled one).
 
 Section 5 times the coupled roll-out of DMP 2 (K = 6, the pick-and-place avoidance coupling)
 with the numpy loop and fused field against the torch loop and per-box torch formula, and
@@ -66,53 +70,105 @@ def median_times(fns: dict[str, object], repeats: int, clock=time.perf_counter) 
     return {name: statistics.median(t) for name, t in times.items()}
 
 
-def compare_ik_loops(k: int, n: int, repeats: int) -> dict[str, float]:
-    """Old (pytorch-kinematics) vs new (lean numpy) sequential IK loop, same mapper and data."""
+def compare_ik_loops(k: int, n: int, repeats: int) -> dict[str, object]:
+    """The sequential IK loop three ways, same mapper and data, interleaved: the original
+    pytorch-kinematics loop (old), the lean numpy loop (numpy) and the compiled numba kernel
+    (kernel; skipped without numba). Also the kernel's first call in fresh interpreters with
+    an empty and then a filled numba cache (compilation, then loading from the cache)."""
+    from torchdmp.robot import kinematics
+
     mapper = TaskSpaceMapper()
     x = reach_targets(k, n)
     q0 = mapper.solve_pose(x[:, 0])
     targets = torch.cat([x[:, 1:], 2.0 * x[:, -1:] - x[:, -2:-1]], dim=1)  # as map() builds
+    q0n, goal = q0.numpy(), targets.numpy()
+    kernel = kinematics._track_kernel
+    has_kernel = kernel is not None and mapper.lean_chain.dtype == np.float64
 
-    def reference(fn, *args):
-        """fn(*args) with the loops of the original pytorch-kinematics implementation."""
+    def run_map(loop: str):
+        """map() with the loops of pytorch-kinematics (old), numpy or the kernel."""
+        mapper._reference_loops = loop == "old"
+        kinematics._track_kernel = kernel if loop == "kernel" else None
+        try:
+            return mapper.map(x, q0)
+        finally:
+            mapper._reference_loops, kinematics._track_kernel = False, kernel
+
+    def solve_reference(*args):
+        """solve_pose with the iterations of the original pytorch-kinematics implementation."""
         mapper._reference_loops = True
         try:
-            return fn(*args)
+            return mapper.solve_pose(*args)
         finally:
             mapper._reference_loops = False
 
-    def run_map(old: bool):
-        return reference(mapper.map, x, q0) if old else mapper.map(x, q0)
+    loops = ("old", "numpy", "kernel") if has_kernel else ("old", "numpy")
+    maps = {loop: run_map(loop) for loop in loops}  # also compiles / loads the kernel
 
-    old, new = run_map(True), run_map(False)
-    diff = {
-        f"max_abs_diff_{name}": float((getattr(new, name) - getattr(old, name)).abs().max())
-        for name in ("q", "qd", "qdd", "position_error")
+    def diffs(new, old) -> dict[str, float]:
+        return {
+            name: float((getattr(new, name) - getattr(old, name)).abs().max())
+            for name in ("q", "qd", "qdd", "position_error")
+        }
+
+    fns = {
+        "map_old": lambda: run_map("old"),
+        "map_numpy": lambda: run_map("numpy"),
+        "loop_old": lambda: mapper._track_reference(q0, targets),
+        "loop_numpy": lambda: mapper._track_numpy(q0n, goal),
+        "solve_old": lambda: solve_reference(x[:, -1], q0),
+        "solve_new": lambda: mapper.solve_pose(x[:, -1], q0),
     }
-    t = median_times(
-        {
-            "map_old": lambda: run_map(True),
-            "map_new": lambda: run_map(False),
-            "loop_old": lambda: mapper._track_reference(q0, targets),
-            "loop_new": lambda: mapper._track_lean(q0, targets),
-            "solve_old": lambda: reference(mapper.solve_pose, x[:, -1], q0),
-            "solve_new": lambda: mapper.solve_pose(x[:, -1], q0),
-        },
-        repeats,
-    )
-    return {
+    if has_kernel:
+        fns["map_kernel"] = lambda: run_map("kernel")
+        fns["loop_kernel"] = lambda: mapper._track_compiled(q0n, goal)
+    t = median_times(fns, repeats)
+    row: dict[str, object] = {
         "K": k,
         "T": n,
         **{f"{name}_s": value for name, value in t.items() if not name.startswith("solve")},
-        "map_speedup": t["map_old"] / t["map_new"],
-        "loop_speedup": t["loop_old"] / t["loop_new"],
-        "per_step_old_ms": 1e3 * t["loop_old"] / n,
-        "per_step_new_ms": 1e3 * t["loop_new"] / n,
+        **{f"per_step_{loop}_us": 1e6 * t[f"loop_{loop}"] / n for loop in loops},
+        "map_speedup_numpy_vs_old": t["map_old"] / t["map_numpy"],
+        "loop_speedup_numpy_vs_old": t["loop_old"] / t["loop_numpy"],
         "solve_pose_old_s": t["solve_old"],
         "solve_pose_new_s": t["solve_new"],
         "solve_pose_speedup": t["solve_old"] / t["solve_new"],
-        **diff,
+        "max_abs_diff_numpy_vs_old": diffs(maps["numpy"], maps["old"]),
     }
+    if has_kernel:
+        row["map_speedup_kernel_vs_numpy"] = t["map_numpy"] / t["map_kernel"]
+        row["loop_speedup_kernel_vs_numpy"] = t["loop_numpy"] / t["loop_kernel"]
+        row["loop_speedup_kernel_vs_old"] = t["loop_old"] / t["loop_kernel"]
+        row["max_abs_diff_kernel_vs_numpy"] = diffs(maps["kernel"], maps["numpy"])
+        row["clamped_equal_kernel_vs_numpy"] = bool(
+            torch.equal(maps["kernel"].clamped, maps["numpy"].clamped)
+        )
+        row.update(kernel_first_call())
+    return row
+
+
+def kernel_first_call() -> dict[str, float]:
+    """Seconds of the IK kernel's first call in a fresh interpreter: with an empty numba cache
+    (compilation) and then with the cache that run filled (loading)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    code = (
+        "import time, numpy as np; from torchdmp.robot.kinematics import TaskSpaceMapper; "
+        "m = TaskSpaceMapper(); q0 = np.array([m.rest_posture.numpy()]); "
+        "goal = np.array([[[0.0, 0.55, 0.6]] * 3]); t = time.perf_counter(); "
+        "m._track_compiled(q0, goal); print(time.perf_counter() - t)"
+    )
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for name in ("kernel_compile_cold_cache_s", "kernel_load_warm_cache_s"):
+            run = subprocess.run(
+                [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+            )
+            out[name] = float(run.stdout.split()[-1])
+    return out
 
 
 def reach_targets(k: int, n: int) -> torch.Tensor:
@@ -437,7 +493,8 @@ def main() -> None:
         }
     results["kinematics"] = kin
 
-    # 4. old (pytorch-kinematics) vs new (lean numpy) IK loop, same run: K = 6, 4 s at 300 Hz
+    # 4. the IK loop: pytorch-kinematics vs lean numpy vs numba kernel, same run: K = 6, 4 s
+    #    at 300 Hz
     cmp = compare_ik_loops(6, 1200, args.repeats)
     results["ik_loop_comparison"] = cmp
 
@@ -454,25 +511,33 @@ def main() -> None:
     for k, row in kin.items():
         print(f"{f'  FK+Jacobian per batch, K={k} (ms)':<46}{row['fk_jacobian_ms']:>14.3f}")
     print(
-        f"IK loop, old (pytorch-kinematics) vs new (lean numpy), K=6, T=1200, "
-        f"torch threads {results['torch_threads']}:"
+        f"IK loop, K={cmp['K']}, T={cmp['T']}, torch threads {results['torch_threads']}: "
+        "old (pytorch-kinematics), numpy (lean numpy), kernel (numba):"
     )
-    for label, key in (
-        ("map, old (s)", "map_old_s"),
-        ("map, new (s)", "map_new_s"),
-        ("  map speed-up (old / new)", "map_speedup"),
-        ("sequential loop only, old (s)", "loop_old_s"),
-        ("sequential loop only, new (s)", "loop_new_s"),
-        ("  loop speed-up (old / new)", "loop_speedup"),
-        ("  per step, old (ms)", "per_step_old_ms"),
-        ("  per step, new (ms)", "per_step_new_ms"),
+    loops = [name for name in ("old", "numpy", "kernel") if f"map_{name}_s" in cmp]
+    for label, key in [(f"map, {name} (s)", f"map_{name}_s") for name in loops] + [
+        ("  map speed-up (old / numpy)", "map_speedup_numpy_vs_old"),
+        ("  map speed-up (numpy / kernel)", "map_speedup_kernel_vs_numpy"),
+    ] + [(f"sequential loop only, {name} (s)", f"loop_{name}_s") for name in loops] + [
+        ("  loop speed-up (old / numpy)", "loop_speedup_numpy_vs_old"),
+        ("  loop speed-up (numpy / kernel)", "loop_speedup_kernel_vs_numpy"),
+        ("  loop speed-up (old / kernel)", "loop_speedup_kernel_vs_old"),
+    ] + [(f"  per step, {name} (us)", f"per_step_{name}_us") for name in loops] + [
+        ("kernel's first call, empty numba cache (s)", "kernel_compile_cold_cache_s"),
+        ("kernel's first call, filled numba cache (s)", "kernel_load_warm_cache_s"),
         ("solve_pose K=6, old (s)", "solve_pose_old_s"),
         ("solve_pose K=6, new (s)", "solve_pose_new_s"),
         ("  solve_pose speed-up (old / new)", "solve_pose_speedup"),
-    ):
-        print(f"{label:<46}{cmp[key]:>14.3f}")
-    for name in ("q", "qd", "qdd", "position_error"):
-        print(f"{f'  max |new - old|, {name}':<46}{cmp[f'max_abs_diff_{name}']:>14.2e}")
+    ]:  # fmt: skip
+        if key in cmp:
+            print(f"{label:<46}{cmp[key]:>14.3f}")
+    for pair in ("numpy_vs_old", "kernel_vs_numpy"):
+        for name, value in cmp.get(f"max_abs_diff_{pair}", {}).items():
+            a, b = pair.split("_vs_")
+            print(f"{f'  max |{a} - {b}|, {name}':<46}{value:>14.2e}")
+    if "clamped_equal_kernel_vs_numpy" in cmp:
+        same = cmp["clamped_equal_kernel_vs_numpy"]
+        print(f"{'  clamped flags equal (kernel, numpy)':<46}{same!s:>14}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     print(f"wrote {args.out}")
