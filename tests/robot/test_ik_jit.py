@@ -362,3 +362,20 @@ def test_torchdmp_jit_0_runs_the_numpy_loop():
         cwd=Path(__file__).resolve().parents[2],
     )
     assert result.stdout.split() == ["True", "True"]
+
+
+def test_compiled_end_poses_equal_pytorch_kinematics(report_mapper) -> None:
+    """The error report's FK (compiled lean chain) against pytorch-kinematics' own FK, and
+    against the numpy lean chain."""
+    mapper = report_mapper
+    gen = torch.Generator().manual_seed(3)
+    lo, hi = (torch.as_tensor(v, dtype=torch.float64) for v in arm_joint_limits())
+    q = lo + (hi - lo) * torch.rand(4, 50, 7, generator=gen, dtype=torch.float64)
+    pos, rot = mapper._lean_forward(q)
+    ref_pos, ref_rot = mapper.forward(q)
+    assert pos.shape == (4, 50, 3) and rot.shape == (4, 50, 3, 3)
+    torch.testing.assert_close(pos, ref_pos, rtol=0.0, atol=1e-12)
+    torch.testing.assert_close(rot, ref_rot, rtol=0.0, atol=1e-12)
+    np_pos, np_rot = mapper.lean_chain.forward(q.reshape(-1, 7).numpy())
+    assert np.abs(pos.reshape(-1, 3).numpy() - np_pos).max() < 1e-14
+    assert np.abs(rot.reshape(-1, 3, 3).numpy() - np_rot).max() < 1e-14

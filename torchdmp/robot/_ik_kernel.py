@@ -35,7 +35,7 @@ import numpy as np
 
 from torchdmp._jit import kernel
 
-__all__ = ["cholesky", "cholesky_solve", "min_eigenvalue", "track"]
+__all__ = ["chain_frames", "cholesky", "cholesky_solve", "end_poses", "min_eigenvalue", "track"]
 
 #: Jacobi sweeps stop once the off-diagonal sum of squares is below this fraction of the
 #: matrix's squared Frobenius norm (the convergence is quadratic: a sweep or two later it is 0)
@@ -129,6 +129,79 @@ def min_eigenvalue(a: np.ndarray, work: np.ndarray) -> float:
 
 
 @kernel()
+def chain_frames(
+    q: np.ndarray,
+    offsets: np.ndarray,
+    a_sin: np.ndarray,
+    a_cos: np.ndarray,
+    tool: np.ndarray,
+    frames: np.ndarray,
+    m_i: np.ndarray,
+    end: np.ndarray,
+) -> None:
+    """Forward kinematics of one configuration q (n,) into ``frames`` (n, 3, 4), the joint
+    frames P_i = M_1 ... M_i, and ``end`` (3, 4), T_ee = P_n T_tool (last rows (0 0 0 1)
+    implied); ``m_i`` (3, 4) is scratch. Constants as in :func:`track`."""
+    n = q.shape[0]
+    for i in range(n):
+        s = math.sin(q[i])
+        c1 = 1.0 - math.cos(q[i])
+        for r in range(3):
+            for c in range(4):
+                m_i[r, c] = offsets[i, r, c] + s * a_sin[i, r, c] + c1 * a_cos[i, r, c]
+        if i == 0:
+            for r in range(3):
+                for c in range(4):
+                    frames[0, r, c] = m_i[r, c]
+        else:
+            for r in range(3):
+                for c in range(4):
+                    acc = (
+                        frames[i - 1, r, 0] * m_i[0, c]
+                        + frames[i - 1, r, 1] * m_i[1, c]
+                        + frames[i - 1, r, 2] * m_i[2, c]
+                    )
+                    if c == 3:
+                        acc += frames[i - 1, r, 3]
+                    frames[i, r, c] = acc
+    for r in range(3):
+        for c in range(4):
+            acc = (
+                frames[n - 1, r, 0] * tool[0, c]
+                + frames[n - 1, r, 1] * tool[1, c]
+                + frames[n - 1, r, 2] * tool[2, c]
+            )
+            if c == 3:
+                acc += frames[n - 1, r, 3]
+            end[r, c] = acc
+
+
+@kernel()
+def end_poses(
+    q: np.ndarray,
+    offsets: np.ndarray,
+    a_sin: np.ndarray,
+    a_cos: np.ndarray,
+    tool: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+) -> None:
+    """End-frame positions ``position`` (N, 3) and rotations ``rotation`` (N, 3, 3) of the
+    configurations q (N, n): :meth:`~torchdmp.robot.serial_chain.SerialChain.forward`
+    compiled (prefix products in order; round-off apart)."""
+    n = q.shape[1]
+    frames = np.empty((n, 3, 4))
+    m_i = np.empty((3, 4))
+    end = np.empty((3, 4))
+    for k in range(q.shape[0]):
+        chain_frames(q[k], offsets, a_sin, a_cos, tool, frames, m_i, end)
+        for r in range(3):
+            position[k, r] = end[r, 3]
+            for c in range(3):
+                rotation[k, r, c] = end[r, c]
+
+
+@kernel()
 def track(
     q_start: np.ndarray,
     goal: np.ndarray,
@@ -195,37 +268,7 @@ def track(
         for t in range(n_steps):
             q = qs[k, t]
             # ---- forward kinematics: M_i(q_i), prefix products P_i, T_ee
-            for i in range(n):
-                s = math.sin(q[i])
-                c1 = 1.0 - math.cos(q[i])
-                for r in range(3):
-                    for c in range(4):
-                        m_i[r, c] = offsets[i, r, c] + s * a_sin[i, r, c] + c1 * a_cos[i, r, c]
-                if i == 0:
-                    for r in range(3):
-                        for c in range(4):
-                            frames[0, r, c] = m_i[r, c]
-                else:
-                    for r in range(3):
-                        for c in range(4):
-                            acc = (
-                                frames[i - 1, r, 0] * m_i[0, c]
-                                + frames[i - 1, r, 1] * m_i[1, c]
-                                + frames[i - 1, r, 2] * m_i[2, c]
-                            )
-                            if c == 3:
-                                acc += frames[i - 1, r, 3]
-                            frames[i, r, c] = acc
-            for r in range(3):
-                for c in range(4):
-                    acc = (
-                        frames[n - 1, r, 0] * tool[0, c]
-                        + frames[n - 1, r, 1] * tool[1, c]
-                        + frames[n - 1, r, 2] * tool[2, c]
-                    )
-                    if c == 3:
-                        acc += frames[n - 1, r, 3]
-                    end[r, c] = acc
+            chain_frames(q, offsets, a_sin, a_cos, tool, frames, m_i, end)
             # ---- geometric Jacobian J_i = [z_i x (p_ee - p_i) ; z_i]
             for i in range(n):
                 if z_axes:

@@ -42,6 +42,7 @@ import torch
 
 from torchdmp import _checks
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, UnreachableError
+from torchdmp.robot._ik_kernel import end_poses as _end_poses
 from torchdmp.robot._ik_kernel import track as _track_kernel
 from torchdmp.robot.model import (
     GRASP_SITE,
@@ -426,6 +427,23 @@ class TaskSpaceMapper:
         rhs = v[:, :, None] - jac @ z[:, :, None]  # (K, 6, 1)
         return z + (jac_t @ np.linalg.solve(a, rhs))[:, :, 0]  # (K, 7)
 
+    def _lean_forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward` by the lean chain, compiled where numba is in use: q (..., 7) ->
+        positions (..., 3) and rotations (..., 3, 3) in q's dtype and device."""
+        chain = self.lean_chain
+        flat = np.ascontiguousarray(q.detach().cpu().numpy().reshape(-1, 7), dtype=chain.dtype)
+        if _end_poses is not None and chain.dtype == np.float64:
+            pos = np.empty((flat.shape[0], 3))
+            rot = np.empty((flat.shape[0], 3, 3))
+            _end_poses(flat, chain.offsets, chain._a_sin, chain._a_cos, chain.tool, pos, rot)
+        else:
+            pos, rot = chain.forward(flat)
+        shape = q.shape[:-1]
+        return (
+            torch.from_numpy(pos).to(dtype=q.dtype, device=q.device).reshape(*shape, 3),
+            torch.from_numpy(rot).to(dtype=q.dtype, device=q.device).reshape(*shape, 3, 3),
+        )
+
     def _clip(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         clipped = torch.minimum(torch.maximum(q, self.lower), self.upper)
         return clipped, (clipped != q).any(dim=-1)
@@ -705,7 +723,10 @@ class TaskSpaceMapper:
         qd_all = (q_all[:, 1:] - q_all[:, :-1]) * inv_dt  # (K, T, 7), after clipping
         qdd_all = torch.gradient(qd_all, spacing=self.dt, dim=1)[0]  # (K, T, 7)
         q_out = q_all[:, :-1]  # (K, T, 7)
-        pos, rot = self.forward(q_out)
+        if self._reference_loops:
+            pos, rot = self.forward(q_out)
+        else:  # the lean chain (compiled where numba is): pytorch-kinematics' FK to round-off
+            pos, rot = self._lean_forward(q_out)
         pos_err = (pos - x).norm(dim=-1)  # (K, T)
         rot_err = orientation_error_angle(rot, self.orientation)  # (K, T)
         reachable = reach_ok.all(dim=1) & (pos_err.amax(dim=1) <= self.tolerance)
