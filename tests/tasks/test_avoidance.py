@@ -120,20 +120,27 @@ def _torch_field(low: torch.Tensor, centres, halves, exempt) -> torch.Tensor:
     return avoidance_acceleration(sep, exempt)
 
 
+def _poses(n: int, seed: int) -> torch.Tensor:
+    """(n, 3) random cylinder poses (axis x, y; bottom z) around and inside both shelves, some
+    snapped onto faces and edges: resting on a top, hanging under a bottom, at a front face,
+    sunk 5 mm into shelf 1."""
+    gen = torch.Generator().manual_seed(seed)
+    low = torch.rand(n, 3, generator=gen, dtype=F64) * torch.tensor([1.2, 0.7, 1.0]) - torch.tensor(
+        [0.6, -0.35, 0.1]
+    )
+    low[::7, 2] = 0.51
+    low[1::7, 2] = 0.89 - H
+    low[2::7, 1] = 0.6 - R
+    low[3::7, 2] = 0.505
+    return low
+
+
 @pytest.mark.parametrize("exempt", [(False, False), (True, False), (True, True)])
 def test_fused_field_equals_the_per_box_formula_bit_for_bit(exempt) -> None:
     """FusedAvoidance against the torch formula on random poses around and inside both shelves,
     including poses touching a face (|p| = 0) and sunk into a shelf."""
-    gen = torch.Generator().manual_seed(0)
     n = 4000
-    low = torch.rand(n, 3, generator=gen, dtype=F64) * torch.tensor([1.2, 0.7, 1.0]) - torch.tensor(
-        [0.6, -0.35, 0.1]
-    )
-    # snap some onto faces and edges: resting on a top, hanging under a bottom, at a front face
-    low[::7, 2] = 0.51
-    low[1::7, 2] = 0.89 - H
-    low[2::7, 1] = 0.6 - R
-    low[3::7, 2] = 0.505  # sunk 5 mm into shelf 1
+    low = _poses(n, seed=0)
     exempt_t = torch.tensor(exempt)
     expected = _torch_field(low, CENTRES, HALVES, exempt_t)
     fused = FusedAvoidance(CENTRES, HALVES, R, exempt_t, compiled=False)
@@ -156,15 +163,7 @@ def test_compiled_field_equals_the_per_box_formula_to_round_off(exempt) -> None:
 
     if not _jit.AVAILABLE:
         pytest.skip("compiled kernels disabled (TORCHDMP_JIT=0)")
-    gen = torch.Generator().manual_seed(1)
-    n = 4000
-    low = torch.rand(n, 3, generator=gen, dtype=F64) * torch.tensor([1.2, 0.7, 1.0]) - torch.tensor(
-        [0.6, -0.35, 0.1]
-    )
-    low[::7, 2] = 0.51
-    low[1::7, 2] = 0.89 - H
-    low[2::7, 1] = 0.6 - R
-    low[3::7, 2] = 0.505
+    low = _poses(4000, seed=1)
     exempt_t = torch.tensor(exempt)
     expected = _torch_field(low, CENTRES, HALVES, exempt_t)
     fused = FusedAvoidance(CENTRES, HALVES, R, exempt_t, compiled=True)

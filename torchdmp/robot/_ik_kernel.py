@@ -35,7 +35,15 @@ import numpy as np
 
 from torchdmp._jit import kernel
 
-__all__ = ["chain_frames", "cholesky", "cholesky_solve", "end_poses", "min_eigenvalue", "track"]
+__all__ = [
+    "affine_product",
+    "chain_frames",
+    "cholesky",
+    "cholesky_solve",
+    "end_poses",
+    "min_eigenvalue",
+    "track",
+]
 
 #: Jacobi sweeps stop once the off-diagonal sum of squares is below this fraction of the
 #: matrix's squared Frobenius norm (the convergence is quadratic: a sweep or two later it is 0)
@@ -154,26 +162,20 @@ def chain_frames(
                 for c in range(4):
                     frames[0, r, c] = m_i[r, c]
         else:
-            for r in range(3):
-                for c in range(4):
-                    acc = (
-                        frames[i - 1, r, 0] * m_i[0, c]
-                        + frames[i - 1, r, 1] * m_i[1, c]
-                        + frames[i - 1, r, 2] * m_i[2, c]
-                    )
-                    if c == 3:
-                        acc += frames[i - 1, r, 3]
-                    frames[i, r, c] = acc
+            affine_product(frames[i - 1], m_i, frames[i])
+    affine_product(frames[n - 1], tool, end)
+
+
+@kernel()
+def affine_product(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a b for rigid transforms stored as their top (3, 4) rows (the last row (0 0 0 1)
+    implied; ``b`` may also be a full (4, 4))."""
     for r in range(3):
         for c in range(4):
-            acc = (
-                frames[n - 1, r, 0] * tool[0, c]
-                + frames[n - 1, r, 1] * tool[1, c]
-                + frames[n - 1, r, 2] * tool[2, c]
-            )
+            acc = a[r, 0] * b[0, c] + a[r, 1] * b[1, c] + a[r, 2] * b[2, c]
             if c == 3:
-                acc += frames[n - 1, r, 3]
-            end[r, c] = acc
+                acc += a[r, 3]
+            out[r, c] = acc
 
 
 @kernel()
