@@ -114,3 +114,20 @@ def test_numpy_coupling_of_the_wrong_shape_is_refused() -> None:
 
     with torch.no_grad(), pytest.raises(InvalidArgumentError, match="coupling"):
         DMP(2, 5)(coupling=Bad())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_step_equals_the_numpy_step_bit_for_bit(dtype, monkeypatch) -> None:
+    """The linear step as a numba kernel makes the numpy step's operations in its order."""
+    if _stepping._step_kernel is None:
+        pytest.skip("compiled kernels not in use")
+    torch.manual_seed(4)
+    dmp = DMP(3, 10, start=[0.1, 0.2, 0.3], goal=[1.0, 0.0, -0.5], dtype=dtype)
+    theta = 30 * torch.randn(2, 3, 3, 10, dtype=dtype)
+    goal = dmp.goal.detach() + 0.1 * torch.randn(3, dtype=dtype)  # broadcast over the batch
+    with torch.no_grad():
+        compiled = dmp(theta=theta, goal=goal, coupling=Field())
+        monkeypatch.setattr(_stepping, "_step_kernel", None)
+        numpy_step = dmp(theta=theta, goal=goal, coupling=Field())
+    for name in FIELDS:
+        assert torch.equal(getattr(compiled, name), getattr(numpy_step, name)), name

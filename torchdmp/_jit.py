@@ -6,8 +6,10 @@ the last). In numpy each step is dozens of small array operations whose cost is 
 dispatch; compiled, a step is a few hundred floating-point operations. numba
 (https://numba.pydata.org) compiles them when it is installed (the ``sim`` extra installs it);
 without it, or with ``TORCHDMP_JIT=0`` in the environment, the numpy implementations run.
-Compiled kernels are cached on disk (numba's ``cache=True``), so only the first process on
-a machine pays the compilation.
+Compiled kernels are cached on disk (numba's ``cache=True``: in ``__pycache__`` beside the
+sources, or numba's user-wide cache directory where that is read-only), so only the first
+process on a machine pays the compilation (about 5 s for all kernels); without any writable
+cache directory every process compiles them.
 
 Each kernel is tested against its numpy implementation; where a kernel promises the same
 numbers bit for bit, its docstring says so and its test checks equality.
@@ -53,6 +55,9 @@ def kernel(fastmath: bool | set[str] = False) -> Callable[[F], F | None]:
     def wrap(fn: F) -> F | None:
         if _NUMBA is None:
             return None
-        return _NUMBA.njit(cache=True, nogil=True, fastmath=fastmath)(fn)
+        try:
+            return _NUMBA.njit(cache=True, nogil=True, fastmath=fastmath)(fn)
+        except RuntimeError:  # no writable cache directory: compile in every process instead
+            return _NUMBA.njit(cache=False, nogil=True, fastmath=fastmath)(fn)
 
     return wrap
