@@ -592,6 +592,16 @@ def main(argv: list[str] | None = None) -> int:
     cli.require_modules(PROG, {"matplotlib": "sim", "mujoco": "sim", "numpy": "sim"})
     if not args.no_tensorboard:
         cli.require_modules(PROG, {"tensorboard": "monitor"})
+    from torchdmp import _jit
+
+    if not _jit.AVAILABLE:
+        off = os.environ.get(_jit.ENV, "1").strip() == "0"
+        why = f"turned off ({_jit.ENV}=0)" if off else "not installed (pip install numba)"
+        print(
+            f"{PROG}: note: numba is {why}: the IK and coupled roll-out loops run in numpy, "
+            "about 10x slower",
+            file=sys.stderr,
+        )
     from torchdmp.exceptions import InvalidArgumentError, TorchDMPError
     from torchdmp.tasks.pick_and_place import PickAndPlaceConfig
 

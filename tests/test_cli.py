@@ -321,3 +321,30 @@ def test_workers_die_with_a_sigkilled_parent(tmp_path) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_pick_and_place_says_when_the_loops_run_in_numpy(tmp_path) -> None:
+    res = cli(
+        PNP,
+        "--out",
+        str(tmp_path / "pp"),
+        "--experiments",
+        "up-shape",
+        "--seeds",
+        "0",
+        "--updates",
+        "0",
+        "--jobs",
+        "1",
+        "--no-progress",
+        "--no-tensorboard",
+        "--no-video",
+        env=clean_env(TORCHDMP_JIT="0"),
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    notes = [ln for ln in res.stderr.splitlines() if "numba" in ln]
+    assert notes == [
+        "torchdmp-pick-and-place: note: numba is turned off (TORCHDMP_JIT=0): the IK and "
+        "coupled roll-out loops run in numpy, about 10x slower"
+    ]
+    assert (tmp_path / "pp" / "results.json").exists()
