@@ -98,37 +98,15 @@ def phases(model: Any, opt: Any, costs: Callable[[Any], Any], budget_s: float) -
 
 def dmp_case(k: int) -> tuple[Any, Any, Callable[[Any], Any]]:
     """The 7-D DMP of scripts/bench_rollouts.py and its PI2 at batch K."""
-    from torchdmp import DMP, PI2
+    from bench_rollouts import make_dmp
 
-    dmp = DMP(7, 10, duration=1.0, dt=1 / 300, settling_time=0.0, start=[0.0] * 7, goal=[1.0] * 7)
+    from torchdmp import PI2
+
+    dmp = make_dmp()
     opt = PI2(
         dmp.pi2_groups(1.0, 0.02), n_rollouts=k, strategy="hierarchical", seed=0, control_cost=1e-6
     )
     return dmp, opt, lambda out: (out.velocities**2).sum(-1)
-
-
-def sequence_case() -> tuple[Any, Any, Callable[[Any], Any]]:
-    """The two-primitive 3-D sequence of scripts/bench_rollouts.py, K = 8."""
-    import torch
-
-    from torchdmp import DMP, PI2, DMPSequence
-
-    seq = DMPSequence(
-        [DMP(3, 10, start=[0.0] * 3, goal=[0.5, 0.5, 0.0]), DMP(3, 10, goal=[1.0, 0.0, 0.0])]
-    )
-    opt = PI2(
-        seq.pi2_groups(1.0, [0.02, 0.0]),
-        n_rollouts=8,
-        strategy="hierarchical",
-        decay=0.95,
-        control_cost=1e-6,
-        seed=0,
-    )
-
-    def costs(out: Any) -> Any:
-        return torch.stack([(p.velocities**2).sum(-1) for p in out.primitives], 1)
-
-    return seq, opt, costs
 
 
 def first_construction_s() -> float:
@@ -167,7 +145,9 @@ def main() -> None:
     cases: list[tuple[int | str, tuple[Any, Any, Callable[[Any], Any]]]] = [
         (k, dmp_case(k)) for k in args.batches
     ]
-    if not args.no_sequence:
+    if not args.no_sequence:  # the two-primitive 3-D sequence of bench_rollouts.py, K = 8
+        from bench_rollouts import sequence_case
+
         cases.append(("sequence", sequence_case()))
     rows = []
     for key, (model, opt, costs) in cases:

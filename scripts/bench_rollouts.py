@@ -142,8 +142,9 @@ def pi2_update_ms(k: int) -> float:
     return 1e3 * best_time(update, repeats=5)
 
 
-def sequence_update_ms() -> float:
-    """Milliseconds per PI² update of a two-primitive 3-D sequence, K = 8, 150 steps each."""
+def sequence_case() -> tuple[object, object, Callable[[object], object]]:
+    """The two-primitive 3-D sequence (150 steps each), its PI2 at K = 8 and its immediate
+    costs: ``(sequence, optimizer, costs)``."""
     import torch
 
     from torchdmp import DMP, PI2, DMPSequence
@@ -160,11 +161,22 @@ def sequence_update_ms() -> float:
         seed=0,
     )
 
+    def costs(out):
+        return torch.stack([(p.velocities**2).sum(-1) for p in out.primitives], 1)
+
+    return seq, opt, costs
+
+
+def sequence_update_ms() -> float:
+    """Milliseconds per PI² update of :func:`sequence_case` (explore, roll out, cost, step)."""
+    import torch
+
+    seq, opt, costs = sequence_case()
+
     def update() -> None:
         with torch.no_grad(), opt.explore():
             out = seq()
-        imm = torch.stack([(p.velocities**2).sum(-1) for p in out.primitives], 1)
-        opt.step(imm)
+        opt.step(costs(out))
 
     return 1e3 * best_time(update, repeats=7)
 
