@@ -187,8 +187,7 @@ class FusedAvoidance:
         lo, hi = centres - half_sizes, centres + half_sizes  # (B, 3), as the torch formula
         self.lo, self.hi = lo.detach().cpu().numpy(), hi.detach().cpu().numpy()
         self.above_from = (hi[:, 2] - tolerance).detach().cpu().numpy()  # (B,)
-        self._below_to = (lo[:, 2] + tolerance).detach().cpu().numpy()  # (B,)
-        self.below_to = self._below_to.tolist()
+        self.below_to = (lo[:, 2] + tolerance).detach().cpu().numpy()  # (B,)
         self.exempt = exempt_top.detach().cpu().numpy().astype(bool)
         self.radius = float(radius)
         self.field = field
@@ -247,7 +246,7 @@ class FusedAvoidance:
         f = self.field
         _field_kernel(
             np.ascontiguousarray(low), z_high, self.lo, self.hi, self.above_from,
-            self._below_to, self.exempt, self.radius, f.reach, f.gain, f.z_divisor, acc,
+            self.below_to, self.exempt, self.radius, f.reach, f.gain, f.z_divisor, acc,
         )  # fmt: skip
         return acc
 
@@ -272,7 +271,7 @@ class FusedAvoidance:
         f = self.field
         _held_kernel(
             x.reshape(-1, n_dims), below_b.reshape(-1),
-            float(height), self.lo, self.hi, self.above_from, self._below_to, self.exempt,
+            float(height), self.lo, self.hi, self.above_from, self.below_to, self.exempt,
             self.radius, f.reach, f.gain, f.z_divisor, out.reshape(-1, n_dims),
         )  # fmt: skip
         return out
@@ -289,7 +288,7 @@ class FusedAvoidance:
         (``low`` (n, 3), ``z_high`` (n,)) and one box each (``box`` (n,) indices), given
         their horizontal distance (n,) and direction (n, 2). In Python floats, row by row (n
         is 1 or 2 in practice): the same IEEE operations as the torch formula."""
-        r, above_from = self.radius, self.above_from.tolist()
+        r, above_from, below_to = self.radius, self.above_from.tolist(), self.below_to.tolist()
         out = []
         for (x, y, z_low), z_hi, j, dist_j, (hx, hy) in zip(
             low.tolist(), z_high.tolist(), box.tolist(), dist.tolist(), h_dir.tolist(), strict=True
@@ -297,7 +296,7 @@ class FusedAvoidance:
             (lo_x, lo_y, lo_z), (hi_x, hi_y, hi_z) = self.lo[j].tolist(), self.hi[j].tolist()
             if z_low >= above_from[j]:
                 out.append((0.0, 0.0, 1.0))  # sign · (0, 0, 1), as the torch formula forms it
-            elif z_hi <= self.below_to[j]:
+            elif z_hi <= below_to[j]:
                 out.append((-0.0, -0.0, -1.0))
             elif not dist_j < r:
                 out.append((hx, hy, 0.0))
