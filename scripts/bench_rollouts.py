@@ -2,7 +2,11 @@
 
 For a 7-D DMP with 10 basis functions and 300 steps (1 s at 300 Hz), float32, in one run:
 
-* **torchdmp**: roll-outs per second of one batched ``DMP.forward`` call (exact closed form);
+* **torchdmp**: roll-outs per second of one batched ``DMP.forward`` call (exact closed form,
+  bit-reproducible: the same bits for a policy in any batch and on any CPU);
+* **BLAS product**: the same four outputs by one plain BLAS product of the DMP's output maps,
+  whose rounding depends on the batch size and the CPU; torchdmp's ratio to it is the price
+  of reproducibility;
 * **naive loop**: a plain batched explicit-Euler torch loop over the 300 steps (forcing term
   by one product, then the transformation system step by step), writing the same four
   (K, T, D) outputs;
@@ -98,6 +102,26 @@ def naive_loop(dmp: DMP, theta: torch.Tensor) -> tuple[torch.Tensor, ...]:
     return pos, vel, acc, forcing
 
 
+def blas_rollout(dmp: DMP, theta: torch.Tensor) -> torch.Tensor:
+    """The uncoupled roll-out as one BLAS product (K, D, B + 3) → (4, T, K·D) of the output
+    maps: the same numbers to rounding, but not the same bits in every batch or on every CPU."""
+    import torch
+
+    k, d, b = theta.shape[0], dmp.n_dims, dmp.n_basis
+    maps = dmp._masters["_outputs"].to(theta.dtype)  # (4, T, B + 3)
+    amp = (dmp.goal - dmp.start).detach()
+    a = torch.cat(
+        [
+            theta * (dmp.forcing_gain * amp)[:, None],
+            dmp.start.expand(k, d)[..., None],
+            dmp.goal.detach().expand(k, d)[..., None],
+            dmp.start_velocity.expand(k, d)[..., None],
+        ],
+        -1,
+    )  # (K, D, B + 3)
+    return torch.mm(maps.view(-1, b + 3), a.reshape(-1, b + 3).T)
+
+
 def rollout_rates(k: int) -> dict[str, float]:
     """Roll-outs per second of torchdmp, the naive loop and both floors at batch ``k``."""
     import torch
@@ -115,6 +139,7 @@ def rollout_rates(k: int) -> dict[str, float]:
     with torch.no_grad():
         rates = {
             "torchdmp": k / best_time(lambda: dmp(theta=theta)),
+            "blas": k / best_time(lambda: blas_rollout(dmp, theta)),
             "naive_loop": k / best_time(lambda: naive_loop(dmp, theta), repeats=3),
             "copy_floor": k / best_time(copy_floor),
             "allocating_floor": k / best_time(lambda: [src.clone() for _ in range(4)]),
@@ -203,6 +228,7 @@ def measure(batches: list[int], mp_rate: float | None) -> dict:
         r["K"] = k
         r["pi2_update_ms"] = pi2_update_ms(k)
         r["vs_naive"] = r["torchdmp"] / r["naive_loop"]
+        r["blas_vs_torchdmp"] = r["blas"] / r["torchdmp"]
         r["floor_share"] = r["torchdmp"] / r["copy_floor"]
         r["allocating_floor_share"] = r["torchdmp"] / r["allocating_floor"]
         r["vs_movement_primitives"] = None if mp_rate is None else r["torchdmp"] / mp_rate
@@ -246,8 +272,8 @@ def print_table(title: str, result: dict, mp_rate: float | None) -> None:
     print(f"\n{title}")
     header = (
         f"{'K':>6} | {'torchdmp /s':>12} | {'naive loop /s':>13} | {'copy floor /s':>13} | "
-        f"{'alloc. floor /s':>15} | {'vs naive':>8} | {'of floor':>8} | {'of alloc.':>9} | "
-        f"{'vs m_p':>8} | {'PI² ms':>7}"
+        f"{'alloc. floor /s':>15} | {'BLAS /s':>10} | {'vs naive':>8} | {'of floor':>8} | "
+        f"{'of alloc.':>9} | {'BLAS ÷':>6} | {'vs m_p':>8} | {'PI² ms':>7}"
     )
     print(header)
     print("-" * len(header))
@@ -255,9 +281,10 @@ def print_table(title: str, result: dict, mp_rate: float | None) -> None:
         mp = "n/a" if mp_rate is None else f"{r['vs_movement_primitives']:,.0f}x"
         print(
             f"{r['K']:>6} | {r['torchdmp']:>12,.0f} | {r['naive_loop']:>13,.0f} | "
-            f"{r['copy_floor']:>13,.0f} | {r['allocating_floor']:>15,.0f} | "
+            f"{r['copy_floor']:>13,.0f} | {r['allocating_floor']:>15,.0f} | {r['blas']:>10,.0f} | "
             f"{r['vs_naive']:>7.1f}x | {r['floor_share']:>8.0%} | "
-            f"{r['allocating_floor_share']:>9.0%} | {mp:>8} | {r['pi2_update_ms']:>7.2f}"
+            f"{r['allocating_floor_share']:>9.0%} | {r['blas_vs_torchdmp']:>5.1f}x | {mp:>8} | "
+            f"{r['pi2_update_ms']:>7.2f}"
         )
     for line in verdicts(result):
         print("  " + line)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from torchdmp import reproducible as rp
 from torchdmp._jit import kernel
 from torchdmp.exceptions import InvalidArgumentError
 
@@ -67,7 +68,7 @@ def cylinder_box_vectors(
     lo, hi = centres - half_sizes, centres + half_sizes  # (B, 3)
     xy = axis_xy[..., None, :]  # (*batch, 1, 2)
     horizontal = xy - torch.maximum(torch.minimum(xy, hi[:, :2]), lo[:, :2])  # (*batch, B, 2)
-    dist = horizontal.norm(dim=-1, keepdim=True)
+    dist = rp.norm(horizontal, dim=-1, keepdim=True)  # (*batch, B, 1)
     gap = (dist - radius).clamp_min(0.0)
     h_dir = torch.where(dist > 0, horizontal / dist.clamp_min(1e-12), 0.0)
     zl, zh = z_low[..., None], z_high[..., None]  # (*batch, 1)
@@ -84,7 +85,7 @@ def cylinder_box_vectors(
     if bool(inside.any()):  # rare: skip the work on the common path
         exit_dir = _exit_direction(xy, zl, zh, radius, lo, hi, dist, h_dir)
         normal = torch.where(inside, exit_dir, normal)
-    norm = p.norm(dim=-1, keepdim=True)
+    norm = rp.norm(p, dim=-1, keepdim=True)  # (*batch, B, 1)
     normal = torch.where(norm > 0, p / norm.clamp_min(1e-12), normal)
     return Separation(p=p, normal=normal, above=above)
 
@@ -129,7 +130,7 @@ def avoidance_acceleration(
     Returns:
         (*batch, 3) avoidance acceleration; zero when no box is within reach.
     """
-    dist = separation.p.norm(dim=-1)  # (*batch, B)
+    dist = rp.norm(separation.p, dim=-1)  # (*batch, B)
     dist = torch.where(exempt_top & separation.above, torch.inf, dist)
     closest = dist.argmin(dim=-1, keepdim=True)  # (*batch, 1)
     d = dist.gather(-1, closest)[..., 0]  # (*batch,)
@@ -148,16 +149,20 @@ class FusedAvoidance:
     y, [z_low, z_high] in z) from a box [lo, hi] is max(a_lo − hi, 0) + min(a_hi − lo, 0):
     exactly the horizontal vector and the vertical gap of :func:`cylinder_box_vectors` in one
     pass over (*batch, B, 3); the unit direction is needed for the closest box only. Norms are
-    taken with torch (on views of the arrays), whose reduction rounds differently from a
-    plain sum of squares, so that the result equals the torch formula exactly. Where the
+    those of the torch formula (:func:`torchdmp.reproducible.norm`), so that the result
+    equals it exactly. Where the
     closest box touches or overlaps the cylinder (|p| = 0), the direction comes from the case
     analysis of :func:`cylinder_box_vectors` and :func:`_exit_direction`, evaluated for those
     roll-outs and boxes only.
 
     With numba (:mod:`torchdmp._jit`), float64 poses go through a compiled kernel instead:
     one pass over the poses and boxes, about 20 times faster at the task's batch of 6, equal
-    to the torch formula to round-off (1e-16 relative) rather than bit for bit, because its
-    norms are plain sums of squares.
+    to the torch formula bit for bit (the same norms, :func:`torchdmp.reproducible.norm`'s
+    order of summation and square root).
+
+    Every path computes each pose on its own with exactly rounded operations in a fixed
+    order, so a pose's acceleration is the same bits in any batch, for any thread count and
+    on any CPU (tests/tasks/test_reproducible_tasks.py).
 
     Args:
         centres, half_sizes: (B, 3) axis-aligned boxes.
@@ -323,21 +328,63 @@ _SIDE_DIRECTIONS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis, rounded as torch rounds it."""
-    return torch.linalg.vector_norm(torch.from_numpy(a), dim=-1).numpy()
+    """Euclidean norm over the last axis, rounded as the torch formula rounds it
+    (:func:`torchdmp.reproducible.norm`: a fixed order of summation, the same bits in any
+    batch and on any CPU)."""
+    return rp.norm(torch.from_numpy(np.ascontiguousarray(a)), dim=-1).numpy()
+
+
+#: torchdmp.reproducible.sqrt's constants (Newton steps, the bound below which it rescales),
+#: so that the compiled field takes the same square roots
+_SQRT_STEPS = rp._SQRT_ITERATIONS
+_SQRT_TINY = rp._TINY
+
+
+@kernel()
+def _sqrt(x, fbits, ibits):  # pragma: no cover (compiled)
+    """:func:`torchdmp.reproducible.sqrt` of one float, bit for bit: Newton's iteration
+    y <- (y + x / y) / 2 from the seed with the bits (bits(x) >> 1) + (1023 << 51), arguments
+    below 2^-900 scaled by 2^200 first; 0, inf and NaN pass through, x < 0 gives NaN.
+    ``fbits`` (1,) float64 and ``ibits``, its int64 view, are scratch."""
+    if x != x or x == 0.0 or x == np.inf:
+        return x
+    if x < 0.0:
+        return np.nan
+    tiny = x < _SQRT_TINY
+    safe = x * 2.0**200 if tiny else x
+    fbits[0] = safe
+    ibits[0] = (ibits[0] >> 1) + (1023 << 51)
+    y = fbits[0]
+    for _ in range(_SQRT_STEPS):
+        y = 0.5 * (y + safe / y)
+    return y * 2.0**-100 if tiny else y
 
 
 @kernel()
 def _pose_field(
-    x, y, z_low, z_hi, lo, hi, above_from, below_to, exempt, radius, reach, gain, z_divisor
+    x,
+    y,
+    z_low,
+    z_hi,
+    lo,
+    hi,
+    above_from,
+    below_to,
+    exempt,
+    radius,
+    reach,
+    gain,
+    z_divisor,
+    fbits,
+    ibits,
 ):  # pragma: no cover (compiled)
     """Eq. 24's acceleration (ax, ay, az) of one cylinder pose (axis at x, y; faces at
     z_low, z_hi): :meth:`FusedAvoidance.__call__` compiled, including the contact
     directions of :meth:`FusedAvoidance._contact_direction`, NaN propagated as numpy's
     maximum and minimum propagate it, and the first minimum (or first NaN) as numpy's argmin
-    picks it. The norms are plain sums of squares, which round differently from torch's
-    vectorised reductions (whose order depends on the array's shape), so the result agrees
-    with the torch formula to round-off (about 1e-16 relative), not bit for bit."""
+    picks it. The norms are those of :func:`torchdmp.reproducible.norm`, √((x² + y²) + z²)
+    with its square root (:func:`_sqrt`), so the result equals the torch formula and the
+    numpy path bit for bit. ``fbits``, ``ibits``: scratch of :func:`_sqrt`."""
     n_boxes = lo.shape[0]
     best, best_dist, best_norm = -1, np.inf, 0.0
     px_b = py_b = pz_b = hx_b = hy_b = h_b = 0.0
@@ -350,7 +397,7 @@ def _pose_field(
         sx += 0.0 if cx > 0.0 else cx
         sy += 0.0 if cy > 0.0 else cy
         sz += 0.0 if cz > 0.0 else cz
-        dist = np.sqrt(sx * sx + sy * sy)
+        dist = _sqrt(sx * sx + sy * sy, fbits, ibits)
         gap = dist - radius
         gap = 0.0 if gap < 0.0 else gap
         scale = dist if not dist < 1e-12 else 1e-12
@@ -358,7 +405,7 @@ def _pose_field(
         if not dist > 0.0:
             hx = hy = 0.0
         px, py = gap * hx, gap * hy
-        norm = np.sqrt(px * px + py * py + sz * sz)
+        norm = _sqrt(px * px + py * py + sz * sz, fbits, ibits)
         d = norm
         if exempt[b] and z_low >= above_from[b]:
             d = np.inf
@@ -413,10 +460,12 @@ def _field_kernel(
 ):  # pragma: no cover (compiled)
     """:func:`_pose_field` of every pose: ``low`` (n, 3) axis and bottom, ``z_high`` (n,)
     top, into ``acc`` (n, 3)."""
+    fbits = np.empty(1)
+    ibits = fbits.view(np.int64)
     for i in range(low.shape[0]):
         acc[i, 0], acc[i, 1], acc[i, 2] = _pose_field(
             low[i, 0], low[i, 1], low[i, 2], z_high[i], lo, hi, above_from, below_to, exempt,
-            radius, reach, gain, z_divisor,
+            radius, reach, gain, z_divisor, fbits, ibits,
         )  # fmt: skip
 
 
@@ -427,11 +476,13 @@ def _held_kernel(
     """The field of a held cylinder: its axis through the points ``x`` (n, D ≥ 3), its bottom
     ``below`` (n,) under them, its top ``height`` above the bottom; the acceleration into
     ``out[:, :3]`` and zeros into the other columns of ``out`` (n, D)."""
+    fbits = np.empty(1)
+    ibits = fbits.view(np.int64)
     for i in range(x.shape[0]):
         z_low = x[i, 2] - below[i]
         out[i, 0], out[i, 1], out[i, 2] = _pose_field(
             x[i, 0], x[i, 1], z_low, z_low + height, lo, hi, above_from, below_to, exempt,
-            radius, reach, gain, z_divisor,
+            radius, reach, gain, z_divisor, fbits, ibits,
         )  # fmt: skip
         for j in range(3, x.shape[1]):
             out[i, j] = 0.0

@@ -165,6 +165,29 @@ def add_learning_options(
     )
 
 
+def add_fingerprint_option(parser: argparse.ArgumentParser) -> None:
+    """``--fingerprint``: print the hash of this configuration's result path and exit."""
+    parser.add_argument(
+        "--fingerprint",
+        action="store_true",
+        help="print a short hash of this configuration's initial policy and of seeded noisy "
+        "batches of 3 and 5 roll-outs (roll-outs, simulations, costs, one PI² update "
+        "each) and exit: an installation that prints the documented hash computes the "
+        "documented results bit for bit",
+    )
+
+
+def print_fingerprint(prog: str, task: Any) -> int:
+    """Compute and print the task's fingerprint (see :mod:`torchdmp.tasks.fingerprint`)."""
+    from torchdmp.tasks.fingerprint import BatchDependenceError, fingerprint
+
+    try:
+        print(fingerprint(task).line())
+    except BatchDependenceError as err:
+        fail(prog, str(err))
+    return 0
+
+
 def add_ending_options(parser: argparse.ArgumentParser, defaults: dict[str, Any]) -> None:
     """``--forcing-end`` and ``--settling-time``: how each DMP of a task ends."""
     parser.add_argument(

@@ -10,7 +10,7 @@ K, the same initial σ and the same roll-out budget (n_updates · K):
   ``PI2(covariance_adaptation=True)``), no decay;
 * ``pibb``: :class:`~torchdmp.PIBB`, flat (θ and goals of all primitives together), decay γ;
 * ``pibb-cma``: PIBB with covariance adaptation (Stulp & Sigaud 2012), no decay;
-* ``cmaes``: :class:`~torchdmp.CMAES` (the ``cmaes`` package), its own step size;
+* ``cmaes``: :class:`~torchdmp.CMAES` (Hansen's CMA-ES), its own step size;
 * ``adam`` (via-point tasks only, their cost is differentiable): Adam on the noise-free
   cost through the differentiable roll-out, on the same parameters (θ of every primitive
   and the learned subgoals), learning rate ``ADAM_LR`` · σ of each group (0.1, the best
@@ -362,8 +362,6 @@ def main(argv: list[str] | None = None) -> int:
     cli.check_unique(parser, "--methods", args.methods)
     cli.check_out(parser, args.out)
     cli.require_modules(PROG, {"matplotlib": "sim", "numpy": "sim"})
-    if "cmaes" in args.methods:
-        cli.require_modules(PROG, {"cmaes": "sim"})
     if not args.no_tensorboard:
         cli.require_modules(PROG, {"tensorboard": "monitor"})
     import torch

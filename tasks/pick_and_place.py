@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
+from torchdmp import reproducible as rp
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.tasks.avoidance import (
     AvoidanceField,
@@ -190,14 +191,16 @@ class PickAndPlaceCosts:
         ]
 
     def totals(self) -> dict[str, torch.Tensor]:
-        """Per component (K, 2) summed over time, and ``total`` (K,)."""
+        """Per component (K, 2) summed over time, and ``total`` (K,): Σ_t in the fixed order
+        of :func:`torchdmp.reproducible.fsum` (each roll-out's the same bits in any batch),
+        total = Σ_d ((grasp + avoidance) + acceleration) + φ."""
         out = {
-            "grasp": torch.stack([g.sum(-1) for g in self.grasp], -1),
-            "avoidance": torch.stack([a.sum(-1) for a in self.avoidance], -1),
-            "acceleration": torch.stack([c.sum(-1) for c in self.acceleration], -1),
+            "grasp": torch.stack([rp.fsum(g, -1) for g in self.grasp], -1),
+            "avoidance": torch.stack([rp.fsum(a, -1) for a in self.avoidance], -1),
+            "acceleration": torch.stack([rp.fsum(c, -1) for c in self.acceleration], -1),
             "release_height": self.terminal,
         }
-        out["total"] = sum(out.values()).sum(-1)
+        out["total"] = rp.fsum(sum(out.values()), -1)  # (K,)
         return out
 
 
@@ -455,7 +458,7 @@ def object_in_gripper(execution, start: int, length: int, tolerance: float = 0.0
     window = slice(start, start + length)
     obj, hand = execution.object_pos[:, window], execution.grasp_pos[:, window]  # (K, T, 3)
     offset = obj[:, :1] - hand[:, :1]  # (K, 1, 3) at the grasp
-    carried = (obj - hand - offset).norm(dim=-1) < tolerance
+    carried = rp.norm(obj - hand - offset, dim=-1) < tolerance
     touching = execution.finger_contact[:, window].any(-1) | execution.palm_contact[:, window]
     return carried & touching
 
@@ -469,7 +472,7 @@ def object_on_shelf(execution, target_top: float, tolerance: float = 0.02) -> to
 def object_standing(execution, target_top: float, tolerance: float = 0.02) -> torch.Tensor:
     """(K,) the object ends upright (tilt < 15°) on the target shelf."""
     quat = execution.object_quat[:, -1]  # (K, 4) w, x, y, z
-    axis_z = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
+    axis_z = 1.0 - 2.0 * (quat[:, 1] * quat[:, 1] + quat[:, 2] * quat[:, 2])
     upright = axis_z > math.cos(math.radians(15.0))
     return object_on_shelf(execution, target_top, tolerance) & upright
 
@@ -502,8 +505,10 @@ def eq25_costs(
     m1, m2 = c.movement_samples
     k = rollout.positions.shape[0]
     dtype = rollout.positions.dtype
+    # norms and sums in a fixed order (torchdmp.reproducible): each roll-out's costs are the
+    # same bits in any batch and on any CPU
     acc = [
-        p.accelerations[..., :3].norm(dim=-1) / c.acceleration_divisor / m
+        rp.norm(p.accelerations[..., :3], dim=-1) / c.acceleration_divisor / m
         for p, m in zip(rollout.primitives, (m1, m2), strict=True)
     ]
     # a failed roll-out's (possibly exploded) desired path costs at most failure_acceleration
@@ -511,11 +516,14 @@ def eq25_costs(
         torch.where(
             executable[:, None],
             a,
-            a * (c.failure_acceleration / a.sum(-1, keepdim=True).clamp_min(1e-300)).clamp(max=1),
+            a
+            * (c.failure_acceleration / rp.fsum(a, -1, keepdim=True).clamp_min(1e-300)).clamp(
+                max=1
+            ),
         )
         for a in acc
     ]
-    avoidance = [torch.zeros(k, n1, dtype=dtype), avoid.norm(dim=-1) / m2]
+    avoidance = [torch.zeros(k, n1, dtype=dtype), rp.norm(avoid, dim=-1) / m2]
     transport = (torch.arange(n2) < c.release_index).to(dtype)  # G applies before release
     lost = torch.where(executable[:, None], 1.0 - held.to(dtype), 1.0)
     grasp = [torch.zeros(k, n1, dtype=dtype), c.grasp_weight * lost * transport / m2]
@@ -600,10 +608,10 @@ class PickAndPlaceTask:
         out["held_fraction"] = float(held[index].double().mean())
         # how far each primitive's end-effector path ends from its goal, and how fast
         ends = [
-            (o.positions[index, -1, :3] - _member(p.goal.detach(), index)[:3]).norm()
+            rp.norm(o.positions[index, -1, :3] - _member(p.goal.detach(), index)[:3])
             for p, o in zip(sequence.primitives, outcome.rollout.primitives, strict=True)
         ]
-        speeds = [o.velocities[index, -1, :3].norm() for o in outcome.rollout.primitives]
+        speeds = [rp.norm(o.velocities[index, -1, :3]) for o in outcome.rollout.primitives]
         out["max_end_gap_m"] = float(max(ends))
         out["max_end_speed_m_s"] = float(max(speeds))
         standing = object_standing(ex, self.world.geometry.target_top)

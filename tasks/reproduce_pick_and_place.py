@@ -135,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-video", action="store_true", help="skip the GIF videos")
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cli.add_fingerprint_option(p)
     p.add_argument(
         "--jobs",
         type=cli.integer(1),
@@ -628,6 +629,10 @@ def main(argv: list[str] | None = None) -> int:
     from torchdmp.checkpoint import atomic_write_json
     from torchdmp.tasks.pick_and_place import PickAndPlace, PickAndPlaceTask
 
+    if args.fingerprint:  # the first experiment's scene and strategy
+        direction, _, strategy = args.experiments[0].partition("-")
+        task = PickAndPlaceTask(base.replace(direction=direction, strategy=strategy))
+        return cli.print_fingerprint(PROG, task)
     torch.set_num_threads(1)
     out: Path = args.out
     plan = []

@@ -134,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cli.add_fingerprint_option(p)
     p.add_argument(
         "--jobs",
         type=cli.integer(1),
@@ -538,6 +539,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from torchdmp.checkpoint import atomic_write_json
 
+    if args.fingerprint:
+        from torchdmp.tasks.viapoint import ViapointTask
+
+        return cli.print_fingerprint(PROG, ViapointTask(config))
     torch.set_num_threads(1)  # tiny tensors: threading costs more than it gains
     out_dir: Path = args.out
     plan = [Session(out_dir, config, s, seed) for s in args.strategies for seed in args.seeds]

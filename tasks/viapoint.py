@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import torch
 
 from torchdmp import DMP, STRATEGIES, DMPSequence, SequenceRollout
+from torchdmp import reproducible as rp
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.tasks.runner import ConfigMixin, check_primitive_ending
 
@@ -123,7 +124,8 @@ def minimum_jerk(start: torch.Tensor, end: torch.Tensor, time: torch.Tensor, dur
     """Straight line with a bell-shaped speed: x(u) = x₀ + (g − x₀)(10u³ − 15u⁴ + 6u⁵),
     u = t / duration (held at 1 after the movement)."""
     u = (time / duration).clamp(max=1.0)[:, None]  # at rest at the end afterwards
-    return start + (end - start) * (10 * u**3 - 15 * u**4 + 6 * u**5)  # (T, 3)
+    u3 = u * u * u  # products, not pow: the same bits on every CPU
+    return start + (end - start) * ((10 * u3 - 15 * (u3 * u)) + 6 * (u3 * u * u))  # (T, 3)
 
 
 def make_sequence(config: ViapointConfig, dtype: torch.dtype = torch.float64) -> DMPSequence:
@@ -175,24 +177,27 @@ class ViapointCosts:
 
     def totals(self) -> dict[str, torch.Tensor]:
         """Each component summed over time, (*batch, 2), plus ``total`` (*batch,)."""
-        out = {"viapoint": self.viapoint.sum(-1), "velocity": self.velocity.sum(-1)}
+        out = {"viapoint": rp.fsum(self.viapoint, -1), "velocity": rp.fsum(self.velocity, -1)}
         if self.control is not None:
-            out["control"] = self.control.sum(-1)
-        out["total"] = sum(out.values()).sum(-1)
+            out["control"] = rp.fsum(self.control, -1)
+        out["total"] = rp.fsum(sum(out.values()), -1)
         return out
 
 
 def viapoint_costs(rollout: SequenceRollout, config: ViapointConfig) -> ViapointCosts:
-    """Eq. 17–19 per primitive and time step for batched roll-outs."""
+    """Eq. 17–19 per primitive and time step for batched roll-outs:
+    r_t = w_via |x_(t_via),xy - p_via| δ_(t, t_via) + w_vel |ẋ_t|², the norms and sums in
+    the fixed order of :mod:`torchdmp.reproducible` (each roll-out's costs are the same bits
+    in any batch and on any CPU)."""
     via, vel = [], []
     for d, prim in enumerate(rollout.primitives):
         x = prim.positions  # (*batch, T, 3)
         target = torch.tensor(config.viapoints[d], dtype=x.dtype, device=x.device)
         i = round(config.via_times[d] / config.dt)
         c = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)  # (*batch, T)
-        c[..., i] = config.viapoint_weight * (x[..., i, :2] - target).norm(dim=-1)
+        c[..., i] = config.viapoint_weight * rp.norm(x[..., i, :2] - target, dim=-1)
         via.append(c)
-        vel.append(config.velocity_weight * (prim.velocities**2).sum(-1))
+        vel.append(config.velocity_weight * rp.dot(prim.velocities, prim.velocities, dim=-1))
     return ViapointCosts(viapoint=torch.stack(via, -2), velocity=torch.stack(vel, -2))
 
 
@@ -211,7 +216,8 @@ def control_costs(theta: torch.Tensor, n_steps: int, r: float) -> torch.Tensor:
     Returns:
         (*batch, T): each batch member's own ½ r |θ_b|² (not summed over the batch).
     """
-    per_member = 0.5 * r * (theta * theta).sum((-2, -1))  # (*batch,)
+    flat = theta.reshape(*theta.shape[:-2], -1)  # (*batch, n_dims B)
+    per_member = 0.5 * r * rp.dot(flat, flat, dim=-1)  # (*batch,), in a fixed order
     return per_member[..., None].expand(*per_member.shape, n_steps)
 
 

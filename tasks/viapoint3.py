@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import torch
 
 from torchdmp import DMP, DMPSequence, SequenceRollout
+from torchdmp import reproducible as rp
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.pi2_updates import control_cost
 from torchdmp.tasks.runner import ConfigMixin
@@ -115,25 +116,30 @@ def pi2_groups(sequence: DMPSequence, config: Viapoint3Config) -> list[dict]:
 
 
 def immediate_costs(rollout: SequenceRollout, config: Viapoint3Config) -> torch.Tensor:
-    """Via-point and velocity costs per primitive and sample, (*batch, 3, T); differentiable."""
+    """Via-point and velocity costs per primitive and sample, (*batch, 3, T); differentiable.
+
+    r_t = w_via |x_(t_via) - p_via| δ_(t, t_via) + w_vel |ẋ_t|², norms and sums in the fixed
+    order of :mod:`torchdmp.reproducible` (the same bits in any batch, on any CPU)."""
     out = []
     for d, prim in enumerate(rollout.primitives):
         x = prim.positions  # (*batch, T, 2)
         target = torch.tensor(config.viapoints[d], dtype=x.dtype, device=x.device)
         i = round(config.via_times[d] / config.dt)
         via = torch.zeros(x.shape[:-1], dtype=x.dtype, device=x.device)  # (*batch, T)
-        via[..., i] = config.viapoint_weight * (x[..., i, :] - target).norm(dim=-1)
-        out.append(via + config.velocity_weight * (prim.velocities**2).sum(-1))
+        via[..., i] = config.viapoint_weight * rp.norm(x[..., i, :] - target, dim=-1)
+        speed2 = rp.dot(prim.velocities, prim.velocities, dim=-1)  # (*batch, T) |ẋ|²
+        out.append(via + config.velocity_weight * speed2)
     return torch.stack(out, -2)
 
 
 def total_cost(sequence: DMPSequence, config: Viapoint3Config) -> torch.Tensor:
     """Noise-free total J (a scalar, differentiable in θ and g), control cost included."""
     rollout = sequence()
-    total = immediate_costs(rollout, config).sum()
+    total = rp.fsum(immediate_costs(rollout, config).reshape(-1))  # in a fixed order
     for prim, out in zip(sequence.primitives, rollout.primitives, strict=True):
         zero = torch.zeros(1, *prim.theta.shape, dtype=prim.theta.dtype)
-        total = total + control_cost(prim.theta, zero, out.activations, config.control_cost).sum()
+        control = control_cost(prim.theta, zero, out.activations, config.control_cost)
+        total = total + rp.fsum(control.reshape(-1))
     return total
 
 

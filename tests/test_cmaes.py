@@ -1,4 +1,4 @@
-"""CMAES: the wrapped cmaes.CMA behind PI²'s contract; bit-identical resume; learning."""
+"""CMAES: CMA-ES behind PI²'s contract; bit-identical resume; learning."""
 
 from __future__ import annotations
 
@@ -7,8 +7,6 @@ import io
 import pytest
 import torch
 import viapoint2d
-
-pytest.importorskip("cmaes")
 
 from torchdmp import CMAES
 from torchdmp.checkpoint import atomic_torch_save, torch_load
@@ -26,7 +24,7 @@ def run(n: int, opt: CMAES, seq) -> list[list[torch.Tensor]]:
 
 
 def test_the_module_does_not_shadow_the_cmaes_package() -> None:
-    import cmaes
+    cmaes = pytest.importorskip("cmaes")
 
     assert hasattr(cmaes, "CMA") and cmaes.__name__ == "cmaes"
 

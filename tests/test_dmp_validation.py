@@ -201,7 +201,7 @@ def test_ordinary_kernels_keep_the_direct_formula_bit_for_bit() -> None:
         w = phase.kernels(dmp.phase, dmp.centres, dmp.widths)
         expected = phase.normalised_basis(dmp.phase, w, factor if forcing_end == "vanish" else None)
         if forcing_end == "vanish":
-            s_end = math.exp(-dmp.alpha_phase)
+            s_end = float(phase.phase(torch.tensor(dmp.duration, dtype=F64), dmp.alpha_phase, 1.0))
             gate = phase.forcing_gate(dmp.phase, s_end)
             gate = torch.where(dmp.time < dmp.duration - 1e-9 * dmp.dt, gate, 0.0)
             expected = phase.normalised_basis(dmp.phase, w, gate)

@@ -71,8 +71,9 @@ def test_construction_at_t_20000_is_linear_in_t() -> None:
     dmp = DMP(2, 10, dt=dt, start=[0.0, 0.1], goal=[1.0, -0.5], forcing_gain=156.25, dtype=F64)
     assert dmp.n_samples == 20_000
     numbers = sum(b.numel() for b in dmp.buffers())
-    # (4 + 4 B) T for grid, phase, kernels and responses, 4 (B + 3) T for the output maps
-    assert numbers < (8 + 8 * 10 + 12) * dmp.n_samples  # plus a little, not T²
+    # (4 + 4 B) T for grid, phase, kernels and responses, 4 (B + 3) T for the output maps,
+    # three times the output maps, basis and responses for their reproducible splits
+    assert numbers < (8 + 8 * 10 + 12 + 3 * (4 * 13 + 3 * 10)) * dmp.n_samples  # not T²
     theta = 2.0 * torch.randn(2, 10, generator=torch.Generator().manual_seed(2), dtype=F64)
     with torch.no_grad():
         out = dmp(theta=theta)

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 import torchdmp.checkpoint
 import torchdmp.pi2
-from torchdmp import DMP, PI2, DMPSequence
+from torchdmp import DMP, PI2, DMPSequence, reproducible
 from torchdmp import pi2_updates as upd
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, TorchDMPWarning
 from torchdmp.pi2 import PI2Result
@@ -367,9 +367,10 @@ def test_costs_that_overflow_across_primitives_drop_the_rollout() -> None:
 
 
 def _weights_before(costs: torch.Tensor, h: float) -> torch.Tensor:
-    """Eq. 9 as written before the overflow-safe form (all roll-outs valid)."""
+    """Eq. 9 as written before the overflow-safe form (all roll-outs valid), with the
+    reproducible softmax that eliteness_weights uses."""
     lo, hi = costs.amin(0), costs.amax(0)
-    return torch.softmax(-h * (costs - lo) / (hi - lo).clamp_min(1e-10), dim=0)
+    return reproducible.softmax(-h * (costs - lo) / (hi - lo).clamp_min(1e-10), dim=0)
 
 
 def test_eliteness_weights_are_unchanged_bit_for_bit_and_cannot_overflow() -> None:

@@ -11,6 +11,14 @@ sources, or numba's user-wide cache directory where that is read-only), so only 
 process on a machine pays the compilation (about 5 s for all kernels); without any writable
 cache directory every process compiles them.
 
+Reproducibility: kernels compile without ``fastmath``, so LLVM neither contracts a·b + c into
+a fused multiply-add nor reorders a sum: each operation rounds once, in the order written, on
+any CPU numba targets (``NUMBA_CPU_NAME`` changes the instructions, not the results). Intel's
+SVML, which numba would use for vectorised sin, cos, exp, ... where it is installed, is
+disabled (``NUMBA_DISABLE_INTEL_SVML=1``, set before numba is first imported unless the
+environment says otherwise), so those calls go to libm, as numpy's and Python's scalar calls
+do.
+
 Each kernel is tested against its numpy implementation; where a kernel promises the same
 numbers bit for bit, its docstring says so and its test checks equality.
 """
@@ -25,6 +33,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: environment variable: "0" disables the compiled kernels (numpy runs instead)
 ENV = "TORCHDMP_JIT"
+
+# must precede numba's first import (numba reads it then)
+os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
 
 
 def _numba() -> Any:
@@ -42,22 +53,17 @@ _NUMBA = _numba()
 AVAILABLE = _NUMBA is not None
 
 
-def kernel(fastmath: bool | set[str] = False) -> Callable[[F], F | None]:
-    """Decorator: the function compiled by ``numba.njit(cache=True, nogil=True)``, or None
-    when numba is not in use (the caller then runs its numpy implementation).
-
-    Args:
-        fastmath: numba's ``fastmath`` flags; ``{"contract"}`` alone lets a·b + c become one
-            fused multiply-add (as torch's vectorised reductions compute sums of squares),
-            and allows no other reordering.
-    """
+def kernel() -> Callable[[F], F | None]:
+    """Decorator: the function compiled by ``numba.njit(cache=True, nogil=True)`` without
+    fastmath (every operation rounded once, in the order written), or None when numba is not
+    in use (the caller then runs its numpy implementation)."""
 
     def wrap(fn: F) -> F | None:
         if _NUMBA is None:
             return None
         try:
-            return _NUMBA.njit(cache=True, nogil=True, fastmath=fastmath)(fn)
+            return _NUMBA.njit(cache=True, nogil=True, fastmath=False)(fn)
         except RuntimeError:  # no writable cache directory: compile in every process instead
-            return _NUMBA.njit(cache=False, nogil=True, fastmath=fastmath)(fn)
+            return _NUMBA.njit(cache=False, nogil=True, fastmath=False)(fn)
 
     return wrap

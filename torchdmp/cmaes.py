@@ -1,82 +1,332 @@
-r"""CMA-ES over all explored DMP parameters, wrapping the ``cmaes`` package.
+r"""CMA-ES over all explored DMP parameters, bit-reproducible on every CPU.
 
-This module is named like the package it wraps; it imports it absolutely
-(``from __future__ import annotations`` and ``import cmaes`` inside functions resolve to
-the top-level package, never to ``torchdmp.cmaes``).
+The (μ/μ_w, λ)-CMA-ES of Hansen (2016, "The CMA Evolution Strategy: A Tutorial",
+arXiv:1604.00772) with its default hyper-parameters (those of the ``cmaes`` package's
+``CMA`` class, active covariance update included), computed with the primitives of
+:mod:`torchdmp.reproducible` and :mod:`torchdmp.reproducible_linalg` and sampling from the
+optimizer's ``torch.Generator``: a run ends on the same bits on every CPU, BLAS, vector
+width and thread count. (The module is named like the ``cmaes`` package but does not use
+it; ``from __future__ import annotations`` keeps absolute imports of that package working.)
 """
 
 from __future__ import annotations
 
-import copy
-import io
-import pickle
+import math
 from collections.abc import Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
+from torchdmp import reproducible as rp
+from torchdmp import reproducible_linalg as rl
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.optimizer import RolloutOptimizer, RolloutResult
 
-if TYPE_CHECKING:
-    from cmaes import CMA
+__all__ = ["CMAES", "CMAESResult", "CMAState", "cma_hyperparameters"]
+
+_F64 = torch.float64
+#: floor of the eigenvalues of C (a negative one, from rounding, is replaced by it), and the
+#: ε in the active update's normalisation (Hansen 2016, Eq. 46)
+_EPS = 1e-8
+#: largest step size σ (beyond it σ is clamped)
+_SIGMA_MAX = 1e32
+#: every this many generations C is decomposed from scratch instead of from the previous
+#: eigenvectors (which keeps their orthogonality at rounding level)
+COLD_START_EVERY = 32
 
 
-def _import_cma() -> type:
-    try:
-        from cmaes import CMA
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "torchdmp.CMAES needs the 'cmaes' package: pip install 'torchdmp[sim]' "
-            "(or pip install cmaes)"
-        ) from err
-    return CMA
+@dataclass(frozen=True)
+class CMAHyperparameters:
+    """The default strategy parameters of (μ/μ_w, λ)-CMA-ES for dimension n and population λ
+    (Hansen 2016, Table 1 and Eq. 49–56).
 
-
-def _cma_state(cma: CMA) -> dict[str, Any]:
-    """Every attribute of a :class:`cmaes.CMA`, exactly, with its numpy generator's state.
-
-    ``cmaes.CMA``'s own pickling drops the generator (an unpickled CMA draws from a fresh,
-    unseeded one) and stores the covariance compressed; neither is bit-identical, so the
-    state is taken from the object's attributes instead (``_rng`` replaced by
-    ``RandomState.get_state()``).
+    Attributes:
+        weights: (λ,) recombination weights w_i, positive for the best μ = ⌊λ/2⌋ (summing to
+            1) and negative for the rest (active CMA, Eq. 53).
+        mu: μ, the number of positive weights.
+        mu_eff: μ_eff = (Σ w⁺)² / Σ (w⁺)², the variance-effective selection mass.
+        c_sigma, d_sigma: the step-size cumulation rate and damping (Eq. 55).
+        cc: the cumulation rate of the rank-one path (Eq. 56).
+        c1, cmu: learning rates of the rank-one and rank-μ updates.
+        cm: learning rate of the mean (1).
+        chi_n: E‖N(0, I)‖ ≈ √n (1 − 1/(4n) + 1/(21n²)).
     """
-    state = {k: v for k, v in vars(cma).items() if k != "_rng"}
-    state = copy.deepcopy(state)  # numpy arrays and numbers only
-    state["_rng"] = cma._rng.get_state()
-    return state
+
+    weights: torch.Tensor
+    mu: int
+    mu_eff: float
+    c_sigma: float
+    d_sigma: float
+    cc: float
+    c1: float
+    cmu: float
+    cm: float
+    chi_n: float
 
 
-def _cma_from_state(state: dict[str, Any]) -> CMA:
-    """The :class:`cmaes.CMA` that :func:`_cma_state` described (a new object)."""
-    import numpy as np
+def cma_hyperparameters(n: int, popsize: int) -> CMAHyperparameters:
+    """The defaults of :class:`CMAHyperparameters` for dimension ``n`` and population λ.
 
-    cma_class = _import_cma()
-    cma = cma_class.__new__(cma_class)
-    attrs = copy.deepcopy({k: v for k, v in state.items() if k != "_rng"})
-    rng = np.random.RandomState()
-    rng.set_state(state["_rng"])
-    vars(cma).update(attrs)
-    cma._rng = rng
-    return cma
+    .. code-block:: text
+
+        w'_i  = ln((λ + 1)/2) − ln i,  i = 1 … λ                                   (49)
+        μ_eff = (Σ_{i≤μ} w'_i)² / Σ_{i≤μ} w'_i²,  μ⁻_eff likewise over i > μ
+        c1 = 2 / ((n + 1.3)² + μ_eff)
+        cμ = min(1 − c1 − 10⁻⁸, 2 (μ_eff − 2 + 1/μ_eff) / ((n + 2)² + μ_eff))
+        α = min(1 + c1/cμ, 1 + 2 μ⁻_eff / (μ_eff + 2), (1 − c1 − cμ) / (n cμ))    (50–52)
+        w_i = w'_i / Σ w'⁺  (w'_i ≥ 0),  α w'_i / Σ |w'⁻|  (w'_i < 0)               (53)
+        c_σ = (μ_eff + 2) / (n + μ_eff + 5),
+        d_σ = 1 + 2 max(0, √((μ_eff − 1)/(n + 1)) − 1) + c_σ                       (55)
+        c_c = (4 + μ_eff/n) / (n + 4 + 2 μ_eff/n)                                  (56)
+
+    The logarithms are :func:`~torchdmp.reproducible_linalg.log`'s, the sums
+    :func:`~torchdmp.reproducible.fsum`'s; the rest is IEEE scalar arithmetic (``math.sqrt``
+    is correctly rounded), so the constants are the same bits everywhere.
+    """
+    lam = popsize
+    mu = lam // 2
+    ranks = torch.arange(1, lam + 1, dtype=_F64)
+    logs = rl.log(torch.cat([torch.tensor([(lam + 1) / 2], dtype=_F64), ranks]))
+    prime = logs[0] - logs[1:]  # (λ,)
+
+    def fsum(x: torch.Tensor) -> float:
+        return float(rp.fsum(x, 0)) if x.numel() else 0.0
+
+    pos, neg = prime[:mu], prime[mu:]
+    mu_eff = fsum(pos) * fsum(pos) / fsum(pos * pos)
+    mu_eff_minus = fsum(neg) * fsum(neg) / fsum(neg * neg) if neg.numel() else 0.0
+    alpha_cov = 2.0
+    c1 = alpha_cov / ((n + 1.3) * (n + 1.3) + mu_eff)
+    cmu = min(
+        1 - c1 - 1e-8,
+        alpha_cov * (mu_eff - 2 + 1 / mu_eff) / ((n + 2) * (n + 2) + alpha_cov * mu_eff / 2),
+    )
+    min_alpha = min(
+        1 + c1 / cmu,
+        1 + (2 * mu_eff_minus) / (mu_eff + 2),
+        (1 - c1 - cmu) / (n * cmu),
+    )
+    positive_sum = fsum(prime[prime > 0])
+    negative_sum = fsum(prime[prime < 0].abs())
+    weights = torch.where(
+        prime >= 0, prime * (1 / positive_sum), prime * (min_alpha / max(negative_sum, 1e-300))
+    )
+    c_sigma = (mu_eff + 2) / (n + mu_eff + 5)
+    d_sigma = 1 + 2 * max(0.0, math.sqrt((mu_eff - 1) / (n + 1)) - 1) + c_sigma
+    cc = (4 + mu_eff / n) / (n + 4 + 2 * mu_eff / n)
+    chi_n = math.sqrt(n) * (1.0 - (1.0 / (4.0 * n)) + 1.0 / (21.0 * (n * n)))
+    return CMAHyperparameters(
+        weights=weights,
+        mu=mu,
+        mu_eff=mu_eff,
+        c_sigma=c_sigma,
+        d_sigma=d_sigma,
+        cc=cc,
+        c1=c1,
+        cmu=cmu,
+        cm=1.0,
+        chi_n=chi_n,
+    )
 
 
-def _clone_cma(cma: CMA) -> CMA:
-    return _cma_from_state(_cma_state(cma))
+@dataclass
+class CMAState:
+    """The search state of CMA-ES: the distribution N(m, σ² C) and its evolution paths.
 
+    Attributes:
+        mean: (n,) m, float64.
+        sigma: σ, the step size.
+        cov: (n, n) C, float64, symmetric positive definite.
+        p_sigma: (n,) the conjugate evolution path of the step size.
+        pc: (n,) the evolution path of the rank-one update.
+        generation: updates made so far.
+        population_size: λ.
+        hyper: the strategy parameters for (n, λ).
+        basis: (n, n) the eigenvectors B of the last decomposition (the start of the next
+            one), or None.
+        eigen: (B, D) with C = B diag(D²) Bᵀ, or None until the next sample needs it.
+    """
 
-def _pack(cma: CMA) -> torch.Tensor:
-    """A CMA's exact state pickled into a uint8 tensor (loads under
-    ``torch.load(weights_only=True)``)."""
-    data = pickle.dumps(_cma_state(cma), protocol=pickle.HIGHEST_PROTOCOL)
-    return torch.frombuffer(bytearray(data), dtype=torch.uint8).clone()
+    mean: torch.Tensor
+    sigma: float
+    cov: torch.Tensor
+    p_sigma: torch.Tensor
+    pc: torch.Tensor
+    generation: int
+    population_size: int
+    hyper: CMAHyperparameters = field(repr=False)
+    basis: torch.Tensor | None = field(default=None, repr=False)
+    eigen: tuple[torch.Tensor, torch.Tensor] | None = field(default=None, repr=False)
 
+    @classmethod
+    def initial(cls, mean: torch.Tensor, sigma: float, cov: torch.Tensor, popsize: int) -> CMAState:
+        """A fresh state: m, σ, C given, paths zero, generation 0."""
+        n = int(mean.numel())
+        return cls(
+            mean=mean.to(_F64).clone(),
+            sigma=float(sigma),
+            cov=cov.to(_F64).clone(),
+            p_sigma=torch.zeros(n, dtype=_F64),
+            pc=torch.zeros(n, dtype=_F64),
+            generation=0,
+            population_size=popsize,
+            hyper=cma_hyperparameters(n, popsize),
+        )
 
-def _unpack(blob: torch.Tensor) -> CMA:
-    state = pickle.load(io.BytesIO(blob.detach().cpu().numpy().tobytes()))
-    if not isinstance(state, dict) or "_rng" not in state:
-        raise TypeError("not a pickled CMA state")
-    return _cma_from_state(state)
+    @property
+    def dim(self) -> int:
+        """n, the dimension of the search space."""
+        return int(self.mean.numel())
+
+    def clone(self) -> CMAState:
+        """An independent copy (the tensors cloned)."""
+        eigen = None if self.eigen is None else (self.eigen[0].clone(), self.eigen[1].clone())
+        basis = None if self.basis is None else self.basis.clone()
+        return CMAState(
+            mean=self.mean.clone(),
+            sigma=self.sigma,
+            cov=self.cov.clone(),
+            p_sigma=self.p_sigma.clone(),
+            pc=self.pc.clone(),
+            generation=self.generation,
+            population_size=self.population_size,
+            hyper=self.hyper,
+            basis=basis,
+            eigen=eigen,
+        )
+
+    def decompose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, D) with C = B diag(D²) Bᵀ (cached until the next update).
+
+        C is symmetrised, decomposed with :func:`~torchdmp.reproducible_linalg.eigh`, negative
+        eigenvalues (rounding) replaced by 10⁻⁸, and C rebuilt as B diag(D²) Bᵀ, so that the
+        sample and the update use exactly the decomposed matrix. C changes little per
+        generation, so it is decomposed in the previous eigenvectors B₀: Jacobi on the
+        almost diagonal B₀ᵀ C B₀ = W Λ Wᵀ, B = B₀ W (half the sweeps); from scratch every
+        :data:`COLD_START_EVERY` generations.
+        """
+        if self.eigen is None:
+            if self.basis is None or self.generation % COLD_START_EVERY == 0:
+                values, vectors = rl.eigh(self.cov)  # (n,), (n, n); symmetrises C first
+            else:
+                start = self.basis
+                rotated = rp.matmul(start.T, rp.matmul(self.cov, start))  # B₀ᵀ C B₀
+                values, turn = rl.eigh(rotated)
+                vectors = rp.matmul(start, turn)  # (n, n) B₀ W
+            values = torch.where(values < 0, _EPS, values)
+            self.cov = rp.matmul(vectors * values, vectors.T)
+            self.cov = 0.5 * (self.cov + self.cov.T)
+            self.eigen = (vectors, rp.sqrt(values))
+            self.basis = vectors
+        return self.eigen
+
+    def sample(self, generator: torch.Generator, k: int) -> torch.Tensor:
+        """y_k = B D z_k, z_k ~ N(0, I) from ``generator``: (k, n), so x_k = m + σ y_k ~
+        N(m, σ² C); each row depends only on its z_k."""
+        vectors, scales = self.decompose()
+        z = torch.randn((k, self.dim), generator=generator, dtype=_F64)  # (K, n)
+        return rp.matmul(z, (vectors * scales).T)  # (K, n)
+
+    def tell(self, y: torch.Tensor, values: torch.Tensor) -> None:
+        """One update from the steps y_k = (x_k − m)/σ (K, n) and their costs (K,).
+
+        Hansen (2016), with y sorted by cost (stable; inf last):
+
+        .. code-block:: text
+
+            y_w = Σ_{i≤μ} w_i y_i,   m ← m + c_m σ y_w                              (41)
+            p_σ ← (1 − c_σ) p_σ + √(c_σ (2 − c_σ) μ_eff) C^{−½} y_w                  (43)
+            σ ← σ exp((c_σ/d_σ)(‖p_σ‖/E‖N(0, I)‖ − 1))                              (44)
+            h_σ = [‖p_σ‖ / √(1 − (1 − c_σ)^{2(g+1)}) < (1.4 + 2/(n + 1)) E‖N(0, I)‖]
+            p_c ← (1 − c_c) p_c + h_σ √(c_c (2 − c_c) μ_eff) y_w                     (45)
+            w°_i = w_i (w_i ≥ 0),  w_i n / (‖C^{−½} y_i‖² + ε) (w_i < 0)              (46)
+            C ← (1 + c1 δ(h_σ) − c1 − c_μ Σ w) C + c1 p_c p_cᵀ + c_μ Σ_i w°_i y_i y_iᵀ (47)
+
+        with δ(h_σ) = (1 − h_σ) c_c (2 − c_c) and C^{−½} = B D⁻¹ Bᵀ; every sum in a fixed
+        order, every product exact, exp and √ those of :mod:`torchdmp.reproducible`.
+        """
+        h = self.hyper
+        n = self.dim
+        vectors, scales = self.decompose()
+        self.eigen = None
+        self.generation += 1
+        order = torch.argsort(values, stable=True)
+        y = y[order]  # (K, n) best first
+        y_w = rp.fsum(h.weights[: h.mu, None] * y[: h.mu], 0)  # (n,)
+        self.mean = self.mean + (h.cm * self.sigma) * y_w
+        inv_sqrt = rp.matmul(vectors / scales, vectors.T)  # (n, n) C^{−½}
+        white_w = rp.fsum(inv_sqrt * y_w[None, :], 1)  # (n,) C^{−½} y_w
+        self.p_sigma = (1 - h.c_sigma) * self.p_sigma + math.sqrt(
+            h.c_sigma * (2 - h.c_sigma) * h.mu_eff
+        ) * white_w
+        norm_p = float(rp.norm(self.p_sigma, 0))
+        exponent = torch.tensor((h.c_sigma / h.d_sigma) * (norm_p / h.chi_n - 1), dtype=_F64)
+        factor = float(rp.exp(exponent))
+        self.sigma = min(self.sigma * factor, _SIGMA_MAX)
+        left = norm_p / math.sqrt(1 - rl.ipow(1 - h.c_sigma, 2 * (self.generation + 1)))
+        h_sigma = 1.0 if left < (1.4 + 2 / (n + 1)) * h.chi_n else 0.0
+        self.pc = (1 - h.cc) * self.pc + (h_sigma * math.sqrt(h.cc * (2 - h.cc) * h.mu_eff)) * y_w
+        white = rp.matmul(inv_sqrt, y.T)  # (n, K) C^{−½} y_k
+        sq_norms = rp.fsum(white * white, 0)  # (K,)
+        w_io = h.weights * torch.where(h.weights >= 0, 1.0, n / (sq_norms + _EPS))  # (K,)
+        delta_h = (1 - h_sigma) * h.cc * (2 - h.cc)
+        rank_one = self.pc[:, None] * self.pc[None, :]  # (n, n)
+        rank_mu = rp.matmul((w_io[:, None] * y).T, y)  # (n, n) Σ_i w°_i y_i y_iᵀ
+        decay = 1 + h.c1 * delta_h - h.c1 - h.cmu * float(rp.fsum(h.weights, 0))
+        self.cov = decay * self.cov + h.c1 * rank_one + h.cmu * rank_mu
+
+    # ------------------------------------------------------------------ state
+    _TENSORS = ("mean", "cov", "p_sigma", "pc")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Tensors and numbers only (loads under ``torch.load(weights_only=True)``)."""
+        out: dict[str, Any] = {k: getattr(self, k).clone() for k in self._TENSORS}
+        out["basis"] = None if self.basis is None else self.basis.clone()
+        out.update(
+            sigma=self.sigma, generation=self.generation, population_size=self.population_size
+        )
+        return out
+
+    @classmethod
+    def from_dict(cls, state: Mapping[str, Any]) -> CMAState:
+        """The state :meth:`to_dict` described; raises ValueError or TypeError when it is
+        malformed."""
+        mean = state["mean"]
+        if not isinstance(mean, torch.Tensor) or mean.dim() != 1:
+            raise TypeError("mean must be a 1-D tensor")
+        n = int(mean.numel())
+        shapes = {"mean": (n,), "cov": (n, n), "p_sigma": (n,), "pc": (n,)}
+        tensors = {}
+        for key, shape in shapes.items():
+            t = state[key]
+            if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
+                raise ValueError(f"{key} must have shape {shape}")
+            t = t.detach().to("cpu", _F64).clone()
+            if not bool(torch.isfinite(t).all()):
+                raise ValueError(f"{key} is not finite")
+            tensors[key] = t
+        basis = state.get("basis")
+        if basis is not None:
+            if not isinstance(basis, torch.Tensor) or tuple(basis.shape) != (n, n):
+                raise ValueError(f"basis must be None or have shape {(n, n)}")
+            basis = basis.detach().to("cpu", _F64).clone()
+            if not bool(torch.isfinite(basis).all()):
+                raise ValueError("basis is not finite")
+        sigma = float(state["sigma"])
+        if not (math.isfinite(sigma) and sigma > 0):
+            raise ValueError("sigma must be finite and > 0")
+        generation, popsize = int(state["generation"]), int(state["population_size"])
+        if generation < 0 or popsize < 2:
+            raise ValueError("generation must be >= 0 and population_size >= 2")
+        return cls(
+            **tensors,
+            sigma=sigma,
+            generation=generation,
+            population_size=popsize,
+            hyper=cma_hyperparameters(n, popsize),
+            basis=basis,
+        )
 
 
 class CMAES(RolloutOptimizer):
@@ -87,45 +337,45 @@ class CMAES(RolloutOptimizer):
         x = (θ_1, g_1, …, θ_D, g_D) restricted to the groups with σ > 0          (flat, n)
         initial: mean m = x, step size σ₀ = max_i σ_i, C = diag((σ_i / σ₀)²)
         for u = 0, 1, …
-            x_k = CMA.ask(),  k = 1 … K        (x_k ~ N(m, σ² C); ε_k = x_k − m)
-            roll out x_k                →  J_k = Σ_d [φ + Σ_t r + T_d ½ θᵀRθ]   (as PI^BB)
-            CMA.tell([(x_k, J_k)])      →  m, σ, C (rank-μ and rank-one update, CSA)
+            y_k = B D z_k, z_k ~ N(0, I),  k = 1 … K      (C = B D² Bᵀ; ε_k = σ y_k)
+            roll out x_k = m + ε_k        →  J_k = Σ_d [φ + Σ_t r + T_d ½ θᵀRθ]   (as PI^BB)
+            rank by J_k                   →  m, σ, C (rank-μ, active and rank-one update, CSA)
             x ← m
 
-    The search itself is the ``cmaes`` package's :class:`cmaes.CMA` (not reimplemented
-    here); this class gives it PI²'s contract: the parameter groups of
-    :meth:`DMPSequence.pi2_groups`, :meth:`explore` with K noisy copies, ``step`` with PI²'s
-    cost contract, non-finite costs ranked last, ``min_valid`` skipping and a bit-identical
-    resume. Only the initial σ of each group matters: CMA-ES adapts its own step size and
-    covariance, so ``decay`` is not used. Coordinates with σ_i = 0 inside an explored group
-    get a tiny variance (10⁻¹² σ₀², CMA's covariance must be positive definite) and so stay
-    essentially fixed.
+    The strategy is :class:`CMAState` (Hansen's (μ/μ_w, λ)-CMA-ES with the default
+    hyper-parameters of :func:`cma_hyperparameters`, those of the ``cmaes`` package), behind
+    PI²'s contract: the parameter groups of :meth:`DMPSequence.pi2_groups`, :meth:`explore`
+    with K noisy copies, ``step`` with PI²'s cost contract, non-finite costs ranked last,
+    ``min_valid`` skipping and a bit-identical resume. Only the initial σ of each group
+    matters: CMA-ES adapts its own step size and covariance, so ``decay`` is not used.
+    Coordinates with σ_i = 0 inside an explored group get a tiny variance (10⁻¹² σ₀², C must
+    be positive definite) and so stay essentially fixed.
+
+    **Reproducible.** z is drawn from the optimizer's ``torch.Generator``; the
+    eigendecomposition of C is :func:`~torchdmp.reproducible_linalg.eigh` (cyclic Jacobi),
+    products, sums, √ and exp those of :mod:`torchdmp.reproducible`. A run therefore ends on
+    the same bits on every CPU, BLAS and thread count.
 
     The roll-out cost J_k is :meth:`~torchdmp.optimizer.RolloutOptimizer.episode_costs`,
-    the same as :class:`~torchdmp.PIBB`'s. A roll-out with a non-finite cost is told to
-    CMA-ES as +inf, worse than every finite one (CMA-ES uses ranks only).
+    the same as :class:`~torchdmp.PIBB`'s. A roll-out with a non-finite cost is ranked as
+    +inf, worse than every finite one (CMA-ES uses ranks only).
 
-    **The mean lives in CMA.** After each update the parameters are set to CMA's mean;
-    parameters changed by the user between steps are an
+    **The mean lives in the search state.** After each update the parameters are set to
+    the mean m; parameters changed by the user between steps are an
     :class:`~torchdmp.exceptions.InvalidArgumentError` at the next sample (CMA-ES could not
     account for the move in its evolution paths).
 
-    **Saved state.** Every attribute of the :class:`cmaes.CMA` object (mean, σ, C, evolution
-    paths, generation, …) and the state of its numpy random generator are pickled into a
-    uint8 tensor under ``state_dict()["cmaes"]["cma"]`` (not the object itself: ``CMA``'s
-    own pickling drops its generator and compresses C, so it would not resume bit for bit;
-    this relies on CMA's attributes, tested with cmaes 0.13). Such a
-    tensor loads under ``torch.load(weights_only=True)`` (torch's default) as well as under
-    the project's :func:`torchdmp.checkpoint.torch_load` (``weights_only=False``), and the
-    next samples and updates after a load are bit-identical to an uninterrupted run.
-    Loading a state unpickles it: load only states you trust, as with ``torch.load``.
+    **Saved state.** m, σ, C, the evolution paths, the last eigenvectors and the generation
+    are saved as tensors and numbers under ``state_dict()["cmaes"]["cma"]`` (beside the
+    optimizer's generator), so a state loads under ``torch.load(weights_only=True)``
+    (torch's default) and the project's :func:`torchdmp.checkpoint.torch_load`, and the
+    samples and updates after a load are bit-identical to an uninterrupted run.
 
     Args:
         params: parameter groups from :meth:`DMP.pi2_groups` / :meth:`DMPSequence.pi2_groups`.
-        n_rollouts: K, CMA-ES's population size (at least 2).
+        n_rollouts: K, CMA-ES's population size λ (at least 2).
         control_cost: default r of R = r I.
-        seed: seed of the optimizer (default: drawn from torch); CMA's numpy generator is
-            seeded from it.
+        seed: seed of the optimizer's random generator (default: drawn from torch).
         min_valid: fewest finite roll-outs for an update (default 2).
         decay, eliteness: accepted for a common signature; not used by CMA-ES.
     """
@@ -152,46 +402,32 @@ class CMAES(RolloutOptimizer):
             seed=seed,
             min_valid=min_valid,
         )
-        import numpy as np
-
-        cma_class = _import_cma()
         sigma = self._flat_sigma()  # (n,)
         sigma0 = float(sigma.max())
         ratio = torch.where(sigma > 0, sigma / sigma0, 1e-6)
-        cma_seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self._generator))
-        self._cma: CMA = cma_class(
-            mean=self._flat_parameters().numpy().copy(),
-            sigma=sigma0,
-            cov=np.diag(ratio.numpy() ** 2),
-            population_size=self.n_rollouts,
-            seed=cma_seed,
+        self._cma = CMAState.initial(
+            self._flat_parameters(), sigma0, torch.diag(ratio * ratio), self.n_rollouts
         )
-        self._asked: Any = None  # (K, n) numpy, the pending solutions
+        self._asked: torch.Tensor | None = None  # (K, n) y_k of the pending sample
 
     @property
-    def cma(self) -> CMA:
-        """The wrapped :class:`cmaes.CMA` (read it; do not call ask/tell yourself)."""
+    def cma(self) -> CMAState:
+        """The search state (read it; do not update it yourself)."""
         return self._cma
 
     def current_sigma(self, group: dict[str, Any]) -> torch.Tensor:
-        """CMA's σ √diag C of a group, per dimension (the largest over a shape group's
-        basis), (n_dims,)."""
+        """σ √diag C of a group, per dimension (the largest over a shape group's basis),
+        (n_dims,)."""
         i = next(j for j, g in enumerate(self.param_groups) if g is group)
         if i not in self._flat_groups():
             return torch.zeros_like(group["sigma"])
-        cov = getattr(self._cma, "_C", None)
-        step = float(getattr(self._cma, "_sigma", 0.0))
-        if cov is None:  # pragma: no cover - other cmaes versions
-            return group["sigma"].clone()
-        std = torch.as_tensor(step * cov.diagonal() ** 0.5, dtype=torch.float64)
+        std = self._cma.sigma * rp.sqrt(self._cma.cov.diagonal())
         part = self._unflatten(std[None])[i][0].detach().to("cpu", torch.float64)
         return part.amax(-1) if part.dim() == 2 else part
 
     def _draw_noise(self) -> list[torch.Tensor]:
-        import numpy as np
-
-        mean = self._cma.mean.copy()  # (n,)
-        expected = self._unflatten(torch.as_tensor(mean, dtype=torch.float64)[None])
+        mean = self._cma.mean  # (n,)
+        expected = self._unflatten(mean[None])
         if not all(
             torch.equal(g["params"][0].detach(), e[0])
             for i, (g, e) in enumerate(zip(self.param_groups, expected, strict=True))
@@ -201,10 +437,9 @@ class CMAES(RolloutOptimizer):
                 "the parameters were changed outside CMAES.step (they differ from CMA-ES's "
                 "mean); CMA-ES cannot account for such a move: make a new CMAES instead"
             )
-        asked = np.stack([self._cma.ask() for _ in range(self.n_rollouts)])  # (K, n)
-        self._asked = asked
-        eps = torch.as_tensor(asked - mean[None, :], dtype=torch.float64)  # (K, n)
-        return self._unflatten(eps)
+        y = self._cma.sample(self._generator, self.n_rollouts)  # (K, n)
+        self._asked = y
+        return self._unflatten(self._cma.sigma * y)  # ε_k = σ y_k
 
     @torch.no_grad()
     def step(  # type: ignore[override]
@@ -212,19 +447,20 @@ class CMAES(RolloutOptimizer):
         immediate: torch.Tensor | Sequence[torch.Tensor],
         terminal: torch.Tensor | None = None,
     ) -> CMAESResult:
-        """Tell CMA-ES the costs of the pending sample and move the parameters to its mean.
+        """Rank the pending sample by its costs, update m, σ and C, and move the parameters
+        to the new mean.
 
         Args:
             immediate: (K, D, T) or D tensors (K, T_d) of immediate costs (no control cost).
             terminal: (K, D) terminal costs, or None.
 
         Returns:
-            A :class:`CMAESResult`; ``weights`` are CMA-ES's recombination weights by rank
-            (zero beyond the best μ and for invalid roll-outs).
+            A :class:`CMAESResult`; ``weights`` are CMA-ES's positive recombination weights
+            by rank (zero beyond the best μ and for invalid roll-outs).
         """
         costs = self._parse_step(immediate, terminal)
         per_prim, valid = self.episode_costs(costs)  # (K, D), (K,)
-        total = per_prim.sum(1)  # (K,)
+        total = rp.fsum(per_prim, 1)  # (K,)
         sigmas = tuple(self.current_sigma(g) for g in self.param_groups)
         weights = self._rank_weights(total)  # (K,)
 
@@ -233,7 +469,7 @@ class CMAES(RolloutOptimizer):
                 costs=per_prim,
                 total_costs=total,
                 weights=weights,
-                effective_sample_size=(1.0 / (weights * weights).sum())[None],
+                effective_sample_size=(1.0 / rp.fsum(weights * weights, 0))[None],
                 n_invalid=int((~valid).sum()),
                 sigma=sigmas,
                 skipped=skipped,
@@ -242,13 +478,10 @@ class CMAES(RolloutOptimizer):
         if self._skip_if_too_few(valid):
             self._asked = None
             return result(skipped=True)
-        import numpy as np
-
-        values = total.cpu().tolist()
-        trial = _clone_cma(self._cma)  # tell a copy: all or nothing
-        trial.tell([(np.array(x), float(v)) for x, v in zip(self._asked, values, strict=True)])
-        mean = torch.as_tensor(trial.mean, dtype=torch.float64)[None]  # (1, n)
-        new_flat = self._unflatten(mean)
+        assert self._asked is not None
+        trial = self._cma.clone()  # update a copy: all or nothing
+        trial.tell(self._asked, total.cpu())
+        new_flat = self._unflatten(trial.mean[None])
         members = set(self._flat_groups())
         new_values = [
             new_flat[i][0] if i in members else None for i in range(len(self.param_groups))
@@ -260,17 +493,14 @@ class CMAES(RolloutOptimizer):
 
     def _rank_weights(self, total: torch.Tensor) -> torch.Tensor:
         """CMA-ES's positive recombination weights by rank of ``total`` (inf last), (K,)."""
-        w = getattr(self._cma, "_weights", None)
-        mu = int(getattr(self._cma, "_mu", 0))
+        h = self._cma.hyper
         out = torch.zeros_like(total)
-        if w is None or mu == 0:  # pragma: no cover - other cmaes versions
-            return torch.full_like(total, 1.0 / total.numel())
         order = torch.argsort(total, stable=True)
         finite = torch.isfinite(total[order])
-        top = torch.as_tensor(w[:mu], dtype=total.dtype)
-        n = min(mu, int(finite.sum()))
+        top = h.weights[: h.mu].to(total.dtype)
+        n = min(h.mu, int(finite.sum()))
         out[order[:n]] = top[:n]
-        return out / out.sum()
+        return out / rp.fsum(out, 0)
 
     # ------------------------------------------------------------------ state
     def _describe(self) -> str:
@@ -280,27 +510,24 @@ class CMAES(RolloutOptimizer):
         return {"n_rollouts": self.n_rollouts, "min_valid": self.min_valid}
 
     def _extra_state(self) -> dict[str, Any]:
-        return {"cma": _pack(self._cma), "dimension": int(self._cma.dim)}
+        return {"cma": self._cma.to_dict(), "dimension": self._cma.dim}
 
     def _prepare_extra_state(self, extra: Mapping[str, Any], diffs: list[str]) -> Any:
-        blob = extra.get("cma")
-        if not isinstance(blob, torch.Tensor) or blob.dtype != torch.uint8:
-            diffs.append("cma: the saved state holds no pickled CMA object (a uint8 tensor)")
+        saved = extra.get("cma")
+        if not isinstance(saved, Mapping):
+            diffs.append("cma: the saved state holds no CMA-ES search state (a dict of tensors)")
             return None
         try:
-            cma = _unpack(blob)
-        except Exception as err:  # UnpicklingError, EOFError, AttributeError, ...
-            diffs.append(f"cma: the saved CMA object cannot be unpickled ({type(err).__name__})")
+            cma = CMAState.from_dict(saved)
+        except (KeyError, TypeError, ValueError) as err:
+            diffs.append(f"cma: the saved CMA-ES search state is malformed ({err})")
             return None
-        if not hasattr(cma, "ask") or getattr(cma, "dim", None) != self._cma.dim:
-            diffs.append(
-                f"cma: saved for {getattr(cma, 'dim', '?')} parameters, here {self._cma.dim}"
-            )
+        if cma.dim != self._cma.dim:
+            diffs.append(f"cma: saved for {cma.dim} parameters, here {self._cma.dim}")
             return None
-        if getattr(cma, "population_size", None) != self.n_rollouts:
+        if cma.population_size != self.n_rollouts:
             diffs.append(
-                f"cma population size: saved {getattr(cma, 'population_size', '?')}, here "
-                f"{self.n_rollouts}"
+                f"cma population size: saved {cma.population_size}, here {self.n_rollouts}"
             )
         return cma
 

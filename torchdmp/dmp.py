@@ -9,7 +9,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from torchdmp import _checks, integrator
+from torchdmp import _checks, integrator, reproducible, reproducible_linalg
 from torchdmp import phase as phase_mod
 from torchdmp.exceptions import InsufficientMemoryError, InvalidArgumentError, NonFiniteError
 from torchdmp.rollout import Rollout
@@ -36,13 +36,13 @@ def _normalised_kernels(
     log w_j = −½ h_j (s − c_j)²), so it stays a convex combination instead of 0/0.
     """
     log_w = -0.5 * widths * (s[:, None] - centres) ** 2
-    w = log_w.exp()
-    total = w.sum(-1)
+    w = reproducible.exp(log_w)
+    total = reproducible.fsum(w, -1)
     direct = phase_mod.normalised_basis(s, w, factor)
     sound = total > math.sqrt(torch.finfo(w.dtype).tiny)
     if bool(sound.all()):
         return direct
-    shifted = factor[:, None] * torch.softmax(log_w, dim=-1)
+    shifted = factor[:, None] * reproducible.softmax(log_w, dim=-1)
     return torch.where(sound[:, None], direct, shifted)
 
 
@@ -60,10 +60,12 @@ def _rounded(master: torch.Tensor, dtype: torch.dtype, device: torch.device | No
     return out
 
 
-def _basis_response(matrix: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
-    """Σ_j matrix[t, j] θ[..., d, j]: (T, B), (*batch, D, B) → (*batch, T, D), one GEMM."""
-    flat = theta.reshape(-1, theta.shape[-1]) @ matrix.T  # (batch·D, T)
-    return flat.reshape(*theta.shape[:-1], matrix.shape[0]).transpose(-1, -2)
+def _basis_response(split: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """Σ_j M[t, j] θ[..., d, j]: (*batch, D, B) → (*batch, T, D), for the constant M (T, B)
+    given as its :func:`~torchdmp.reproducible.split_rows` (T, 3B): the same bits for every
+    member whatever the batch (:func:`~torchdmp.reproducible.matmul`)."""
+    flat = reproducible.matmul(None, theta.reshape(-1, theta.shape[-1]).T, a_split=split)
+    return flat.T.reshape(*theta.shape[:-1], split.shape[0]).transpose(-1, -2)
 
 
 #: ``imitate`` refuses a dimension whose amplitude |g − x₀| is below this fraction of how far
@@ -279,7 +281,7 @@ class DMP(nn.Module):
         try:
             masters = self._constants(centres, widths)
             for name, value in masters.items():
-                self.register_buffer(name, _rounded(value, **factory), persistent=False)
+                self.register_buffer(name, self._derived(name, value, **factory), persistent=False)
         except RuntimeError as err:
             if not _checks.is_allocation_failure(err):
                 raise
@@ -322,7 +324,7 @@ class DMP(nn.Module):
 
     def _construction_bytes(self) -> int:
         """Peak memory of :meth:`_constants`, roughly: O(T · n_basis) float64 numbers."""
-        return 8 * self.n_samples * (20 * self.n_basis + 40)
+        return 8 * self.n_samples * (85 * self.n_basis + 150)
 
     def _check_construction_memory(self) -> None:
         need = self._construction_bytes()
@@ -348,6 +350,7 @@ class DMP(nn.Module):
         act = torch.where((basis != 0).any(-1, keepdim=True), act, 0.0)
         free = integrator.state_powers(self._steps, n_samples)  # (T, 2, 2)
         forced = integrator.forced_response(self._steps, basis)  # (2, T, B)
+        outputs = self._output_matrices(free, forced, basis)
         return {
             "time": time,
             "phase": s,
@@ -357,8 +360,20 @@ class DMP(nn.Module):
             "basis": basis,
             "_free": free,
             "_forced_basis": forced,
-            "_outputs": self._output_matrices(free, forced, basis),  # (4, T, B + 3)
+            "_outputs": outputs,  # (4, T, B + 3)
+            # the same, split for the reproducible products (float64, kept so in every dtype)
+            "_basis_split": reproducible.split_rows(basis),  # (T, 3B)
+            "_forced_split": torch.stack([reproducible.split_rows(r) for r in forced]),
+            "_outputs_split": torch.stack([reproducible.split_rows(o) for o in outputs]),
         }
+
+    @staticmethod
+    def _derived(name: str, master: torch.Tensor, dtype: torch.dtype, device) -> torch.Tensor:  # type: ignore[no-untyped-def]
+        """The buffer of a float64 master: rounded to ``dtype``, except the splits of the
+        reproducible products, which stay float64 (:func:`~torchdmp.reproducible.matmul`)."""
+        if name.endswith("_split"):
+            return master.to(device=device)
+        return _rounded(master, dtype, device)
 
     def _output_matrices(
         self, free: torch.Tensor, forced: torch.Tensor, basis: torch.Tensor
@@ -395,7 +410,9 @@ class DMP(nn.Module):
         for name, dtype in before.items():
             buffer = self._buffers[name]
             if buffer is not None and buffer.dtype != dtype:
-                self._buffers[name] = _rounded(masters[name], buffer.dtype, buffer.device)
+                self._buffers[name] = self._derived(
+                    name, masters[name], buffer.dtype, buffer.device
+                )
         if "time" in before:
             self._times = self._buffers["time"].tolist()
         return out
@@ -406,7 +423,8 @@ class DMP(nn.Module):
         """Eq. 2 without the amplitude at ``time``: w s / Σw, or with the end gate (T, B)."""
         if self.forcing_end == "decay":
             return _normalised_kernels(s, centres, widths, s)
-        final = math.exp(-self.alpha_phase * self.duration / self.tau)  # s_T
+        end = torch.tensor(self.duration, dtype=torch.float64)
+        final = float(phase_mod.phase(end, self.alpha_phase, self.tau))  # s_T
         gate = phase_mod.forcing_gate(s, final)
         gate = torch.where(time < self.duration - 1e-9 * self.dt, gate, 0.0)
         return _normalised_kernels(s, centres, widths, gate)
@@ -552,13 +570,17 @@ class DMP(nn.Module):
         )
         flat = a.reshape(-1, b + 3).T  # (B + 3, N·D)
         n = self.n_samples
+        split = self._outputs_split  # (4, T, 3(B + 3))
         if flat.shape[1] * n <= _ONE_PRODUCT_UP_TO:
             # small batches: one product for all four outputs (fewer calls)
-            stacked = torch.mm(self._outputs.view(4 * n, b + 3), flat).view(4, n, *full)
+            stacked = reproducible.matmul(None, flat, a_split=split).view(4, n, *full)
             outs = list(stacked.movedim(1, -2).unbind(0))
         else:
             # one allocation per output: each can be reused by the allocator on its own
-            outs = [torch.mm(m, flat).view(n, *full).movedim(0, -2) for m in self._outputs]
+            outs = [
+                reproducible.matmul(None, flat, a_split=m).view(n, *full).movedim(0, -2)
+                for m in split
+            ]
         positions, velocities, accelerations, forcing = outs  # (*batch, T, D) each
         if check_outputs:
             self._check_overflow(positions, velocities, accelerations, forcing, theta, goal, start)
@@ -686,7 +708,7 @@ class DMP(nn.Module):
 
     def forcing(self, theta: torch.Tensor, goal: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         """Forcing term g_tᵀθ of Eq. 1–2 on the time grid: (*batch, T, n_dims)."""
-        shape = self.forcing_gain * _basis_response(self.basis, theta)  # (*batch, T, D)
+        shape = self.forcing_gain * _basis_response(self._basis_split, theta)  # (*batch, T, D)
         amp = self._amplitude(goal, start)
         return shape if amp is None else shape * amp[..., None, :]
 
@@ -705,8 +727,8 @@ class DMP(nn.Module):
         y0 = (start - goal)[..., None, :]  # (*batch, 1, D)
         v0 = (self.tau * v_start)[..., None, :]
         free = self._free[:, :, :, None]  # (T, 2, 2, 1)
-        y_forced = _basis_response(self._forced_basis[0], theta)  # (*batch, T, D)
-        v_forced = _basis_response(self._forced_basis[1], theta)
+        y_forced = _basis_response(self._forced_split[0], theta)  # (*batch, T, D)
+        v_forced = _basis_response(self._forced_split[1], theta)
         amp = self._amplitude(goal, start)
         scale = self.forcing_gain if amp is None else self.forcing_gain * amp[..., None, :]
         y_forced = y_forced * scale
@@ -910,10 +932,13 @@ class DMP(nn.Module):
         amp = self.forcing_gain * (torch.ones_like(g) if self.amplitude == "none" else g - x0)
         usable = amp.abs() > 1e-12
         scaled = torch.where(usable, target / torch.where(usable, amp, 1.0), 0.0)
-        gram = basis.T @ basis + ridge * torch.eye(
-            self.n_basis, dtype=demo.dtype, device=demo.device
+        # the normal equations in the reproducible products and solve (the same θ everywhere)
+        basis64 = basis.to(torch.float64)
+        gram = reproducible.matmul(basis64.T, basis64) + ridge * torch.eye(
+            self.n_basis, dtype=torch.float64, device=demo.device
         )
-        theta = torch.linalg.solve(gram, basis.T @ scaled).T  # (D, B)
+        rhs = reproducible.matmul(basis64.T, scaled.to(torch.float64))  # (B, D)
+        theta = reproducible_linalg.solve_spd(gram, rhs).T.to(demo.dtype)  # (D, B)
         theta = torch.where(usable[:, None], theta, 0.0)
         _checks.finite("fitted theta", theta)
         self.theta.copy_(theta)

@@ -51,15 +51,54 @@ def step_matrices(alpha: float, beta: float, tau: float, dt: float) -> StepMatri
     z(Δt) = Φ z₀ + Γ_a u₀ + Γ_b w. With w = (u₁ − u₀)/Δt: Γ₀ = Γ_a − Γ_b/Δt, Γ₁ = Γ_b/Δt,
     and the zero-order hold is Γ_c = Γ_a.
     """
-    m = torch.zeros(4, 4, dtype=torch.float64)
-    m[0, 1] = 1.0 / tau
-    m[1, 0] = -alpha * beta / tau
-    m[1, 1] = -alpha / tau
-    m[1, 2] = 1.0 / tau
-    m[2, 3] = 1.0
-    e = torch.linalg.matrix_exp(m * dt)
+    m = [[0.0] * 4 for _ in range(4)]
+    m[0][1] = dt / tau
+    m[1][0] = -alpha * beta * dt / tau
+    m[1][1] = -alpha * dt / tau
+    m[1][2] = dt / tau
+    m[2][3] = dt
+    e = torch.tensor(matrix_exp(m), dtype=torch.float64)
     phi, ga, gb = e[:2, :2], e[:2, 2], e[:2, 3]
     return StepMatrices(phi=phi, g0=ga - gb / dt, g1=gb / dt, gc=ga)
+
+
+def _matmul_lists(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    n = len(a)
+    return [[sum_fixed([a[i][k] * b[k][j] for k in range(n)]) for j in range(n)] for i in range(n)]
+
+
+def sum_fixed(terms: list[float]) -> float:
+    """Σ terms left to right in Python floats (IEEE double, no fused operations)."""
+    total = 0.0
+    for t in terms:
+        total += t
+    return total
+
+
+def matrix_exp(m: list[list[float]]) -> list[list[float]]:
+    """exp(M) of a small square matrix in Python floats: the same bits on every machine.
+
+    Scaling and squaring: M / 2^s with ‖M‖_∞ / 2^s ≤ 1/2, its Taylor series to degree 18
+    (remainder below 2⁻⁶⁰ relative), squared s times. Every operation is one IEEE double
+    operation in a fixed order (torch.linalg.matrix_exp goes through MKL's matrix products,
+    whose rounding depends on the CPU).
+    """
+    n = len(m)
+    size = max(sum_fixed([abs(v) for v in row]) for row in m)
+    squarings = 0
+    while size > 0.5:
+        size *= 0.5
+        squarings += 1
+    scale = 0.5**squarings
+    a = [[v * scale for v in row] for row in m]
+    result = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    term = [row[:] for row in result]
+    for k in range(1, 19):
+        term = [[v / k for v in row] for row in _matmul_lists(term, a)]
+        result = [[result[i][j] + term[i][j] for j in range(n)] for i in range(n)]
+    for _ in range(squarings):
+        result = _matmul_lists(result, result)
+    return result
 
 
 @dataclass(frozen=True)
@@ -109,10 +148,17 @@ def state_powers(steps: StepMatrices, n_samples: int) -> torch.Tensor:
     length = 1
     while length < n_samples:
         end = min(2 * length, n_samples)
-        powers[length:end] = square @ powers[: end - length]
-        square = square @ square
+        powers[length:end] = _times_2x2(square, powers[: end - length])
+        square = _times_2x2(square, square)
         length *= 2
     return powers
+
+
+def _times_2x2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b for a (2, 2) and b (*batch, 2, n), written out: each entry a₀ b₀ + a₁ b₁ in that
+    order, the same bits on every CPU (a BLAS product's rounding depends on the CPU)."""
+    rows = [a[r, 0] * b[..., 0, :] + a[r, 1] * b[..., 1, :] for r in range(2)]
+    return torch.stack(rows, -2)
 
 
 def forced_response(steps: StepMatrices, forcing: torch.Tensor) -> torch.Tensor:
@@ -135,7 +181,7 @@ def forced_response(steps: StepMatrices, forcing: torch.Tensor) -> torch.Tensor:
     length = 1
     while length < n_samples and float(square.abs().max()) > _NEGLIGIBLE_POWER:
         # one (2, 2) @ (2, (T − L)·n) product; the right side is complete before the add
-        z[:, length:] += (square @ z[:, :-length].reshape(2, -1)).view(2, -1, width)
-        square = square @ square
+        z[:, length:] += _times_2x2(square, z[:, :-length].reshape(2, -1)).view(2, -1, width)
+        square = _times_2x2(square, square)
         length *= 2
     return z

@@ -54,12 +54,14 @@ import torch
 from torch.optim import Optimizer
 
 from torchdmp import _checks
+from torchdmp import reproducible as rp
 from torchdmp.exceptions import (
     ExplorationError,
     InvalidArgumentError,
     NonFiniteError,
     TorchDMPWarning,
 )
+from torchdmp.reproducible_linalg import ipow
 
 #: keys a parameter group may hold
 GROUP_KEYS = ("params", "role", "primitive", "sigma", "activations", "decay", "control_cost")
@@ -437,10 +439,13 @@ class RolloutOptimizer(Optimizer):
         return 1 + max(g["primitive"] for g in self.param_groups)
 
     def current_sigma(self, group: dict[str, Any]) -> torch.Tensor:
-        """σ γ^u of a group for the next sample, (n_dims,); zero if it is not explored."""
+        """σ γ^u of a group for the next sample, (n_dims,); zero if it is not explored.
+
+        γ^u by repeated squaring (:func:`~torchdmp.reproducible_linalg.ipow`), the same bits
+        everywhere (C's ``pow`` need not be)."""
         if not self._explored(group):
             return torch.zeros_like(group["sigma"])
-        return group["sigma"] * group["decay"] ** self._updates
+        return group["sigma"] * ipow(group["decay"], self._updates)
 
     def _describe(self) -> str:
         """Optimizer-wide settings for :meth:`__repr__`."""
@@ -755,13 +760,15 @@ class RolloutOptimizer(Optimizer):
 
         J_{d,k} = φ_{d,k} + Σ_t r_{d,t,k} + T_d ½ r_d |θ_d + ε_{d,k}|², with the pending
         sample's ε. A roll-out whose costs are not finite, or whose sum overflows, is
-        invalid: its J is inf.
+        invalid: its J is inf. The sums are :func:`~torchdmp.reproducible.fsum`'s (a fixed
+        order, so the same bits on every CPU and thread count, each roll-out's J depending
+        only on its own costs).
 
         Returns:
             ``(J, valid)``: (K, D) float64 and the updated (K,) validity.
         """
         assert self._pending is not None
-        per_prim = torch.stack([c.sum(1) for c in costs.immediate], 1) + costs.terminal  # (K, D)
+        per_prim = torch.stack([rp.fsum(c, 1) for c in costs.immediate], 1) + costs.terminal
         for i, g in enumerate(self.param_groups):
             r = g["control_cost"]
             if g["role"] != "shape" or r <= 0:
@@ -770,8 +777,9 @@ class RolloutOptimizer(Optimizer):
             theta = g["params"][0].detach().to(torch.float64)  # (n_dims, B)
             perturbed = theta + self._pending[i].to(torch.float64)  # (K, n_dims, B)
             n_steps = costs.immediate[d].shape[1]
-            per_prim[:, d] += n_steps * 0.5 * r * (perturbed * perturbed).sum((1, 2))
-        valid = costs.valid & torch.isfinite(per_prim).all(1) & torch.isfinite(per_prim.sum(1))
+            squares = (perturbed * perturbed).flatten(1)  # (K, n_dims·B)
+            per_prim[:, d] += n_steps * 0.5 * r * rp.fsum(squares, 1)
+        valid = costs.valid & torch.isfinite(per_prim).all(1) & torch.isfinite(rp.fsum(per_prim, 1))
         if not bool(valid.any()):
             raise NonFiniteError(
                 "every roll-out has a non-finite cost or one whose sum overflows float64; "

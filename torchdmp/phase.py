@@ -33,6 +33,8 @@ import math
 
 import torch
 
+from torchdmp import reproducible
+
 
 def default_alpha_phase(final_phase: float = 0.01) -> float:
     """α_s such that the phase has decayed to ``final_phase`` at t = τ: α_s = −ln s(τ)."""
@@ -41,7 +43,7 @@ def default_alpha_phase(final_phase: float = 0.01) -> float:
 
 def phase(time: torch.Tensor, alpha_phase: float, tau: float) -> torch.Tensor:
     """Closed-form solution of Eq. 4: s(t) = exp(−α_s t / τ). Shape follows ``time``."""
-    return torch.exp(-alpha_phase * time / tau)
+    return reproducible.exp(-alpha_phase * time / tau)
 
 
 def centres_and_widths(
@@ -54,7 +56,7 @@ def centres_and_widths(
     kernel reuses its predecessor's spacing). A single kernel sits at s = 1 and is wide
     enough to cover the phase range.
     """
-    times = torch.linspace(0.0, duration, n_basis, dtype=torch.float64)
+    times = torch.arange(n_basis, dtype=torch.float64) * (duration / max(n_basis - 1, 1))
     centres = phase(times, alpha_phase, tau)
     if n_basis == 1:
         spacing = 1.0 - phase(torch.tensor(duration, dtype=torch.float64), alpha_phase, tau)
@@ -68,7 +70,7 @@ def centres_and_widths(
 
 def kernels(s: torch.Tensor, centres: torch.Tensor, widths: torch.Tensor) -> torch.Tensor:
     """Gaussian kernel activations w_j(s) of Eq. 3. ``s`` (T,) → (T, n_basis)."""
-    return torch.exp(-0.5 * widths * (s[:, None] - centres) ** 2)
+    return reproducible.exp(-0.5 * widths * (s[:, None] - centres) ** 2)
 
 
 def forcing_gate(s: torch.Tensor, final_phase: float) -> torch.Tensor:
@@ -85,4 +87,4 @@ def normalised_basis(
     With ``gate`` (T,), the factor s is replaced by it (see :func:`forcing_gate`).
     """
     factor = s if gate is None else gate
-    return activations * (factor / activations.sum(-1))[:, None]
+    return activations * (factor / reproducible.fsum(activations, -1))[:, None]

@@ -12,6 +12,8 @@ import torch
 
 from torchdmp import _checks
 from torchdmp import pi2_updates as upd
+from torchdmp import reproducible as rp
+from torchdmp import reproducible_linalg as rl
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, TorchDMPWarning
 from torchdmp.optimizer import GROUP_KEYS, RolloutOptimizer, _fmt, cost_summary
 from torchdmp.pibb import bounded_covariance
@@ -31,11 +33,6 @@ STRATEGIES: dict[str, tuple[bool, bool, str]] = {
 #: PI2.step takes the fast path of Eq. 9 (upd.eliteness_weights_fast, upd.shape_update_fast)
 #: when every cost-to-go is within ±FAST_PATH_BOUND (all finite); otherwise the general one
 FAST_PATH_BOUND = 1e300
-
-
-def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
-    """dtype of the large products of a step: the model's, at least float32."""
-    return torch.promote_types(dtype, torch.float32)
 
 
 @dataclass(frozen=True, repr=False)
@@ -372,13 +369,15 @@ class PI2(RolloutOptimizer):
         if cov is None:
             return torch.zeros_like(group["sigma"])
         if group["role"] == "goal":
-            return cov.sqrt()
-        return cov.diagonal(dim1=-2, dim2=-1).amax(-1).sqrt()
+            return rp.sqrt(cov)
+        return rp.sqrt(cov.diagonal(dim1=-2, dim2=-1).amax(-1))
 
     def _draw_noise(self) -> list[torch.Tensor]:
         """Diagonal noise σ γ^u z, or with covariance adaptation ε = L z per shape dimension
         (L the Cholesky factor of Σ_{d,j}) and s z per goal dimension, z ~ N(0, I) drawn in
-        float64 from the optimizer's generator, group by group."""
+        float64 from the optimizer's generator, group by group. L, s and the products L z
+        are those of :mod:`~torchdmp.reproducible_linalg` and :mod:`~torchdmp.reproducible`:
+        the same bits everywhere, each roll-out's ε depending only on its own z."""
         if not self.covariance_adaptation:
             return self._diagonal_noise()
         k = self.n_rollouts
@@ -390,12 +389,12 @@ class PI2(RolloutOptimizer):
                 continue
             z = torch.randn((k, *p.shape), generator=self._generator, dtype=torch.float64)
             if group["role"] == "goal":
-                eps = z * cov.sqrt()
+                eps = z * rp.sqrt(cov)
             else:
                 active = group["sigma"] > 0  # dimensions with σ = 0 stay unexplored
                 chol = torch.zeros_like(cov)
-                chol[active] = torch.linalg.cholesky(cov[active])  # (n_dims, B, B)
-                eps = torch.einsum("jbc,kjc->kjb", chol, z)  # ε_{k,j} = L_j z_{k,j}
+                chol[active] = rl.cholesky(cov[active])  # (n_dims, B, B)
+                eps = rp.fsum(chol[None] * z[:, :, None, :], -1)  # (K, n_dims, B): L_j z_{k,j}
             noise.append(eps.to(dtype=p.dtype, device=p.device))
         return noise
 
@@ -415,36 +414,45 @@ class PI2(RolloutOptimizer):
         assert self._pending is not None
         out: list[torch.Tensor | None] = []
         floor = self.covariance_floor
+        # the shape groups' bounds are computed together, one batch per basis size B (each
+        # matrix's result is independent of its batch)
+        pending: dict[int, list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]] = {}
         for i, (group, cov) in enumerate(zip(self.param_groups, self._covariances, strict=True)):
             if cov is None:
                 out.append(None)
                 continue
             eps = self._pending[i].detach().to(torch.float64)
             sigma = group["sigma"]
-            active = (sigma > 0).tolist()
+            active = sigma > 0  # (n_dims,)
             new = torch.zeros_like(cov)
             d = group["primitive"]
             if group["role"] == "goal":
                 p = goal_w[:, d]  # (K,)
-                var = (p[:, None] * eps * eps).sum(0).cpu()  # (n_dims,) Σ_k P_k ε_k²
-                for j, on in enumerate(active):
-                    if on:
-                        new[j] = bounded_covariance(var[j].reshape(1, 1), sigma[j : j + 1], floor)[
-                            0, 0
-                        ]
+                var = rp.fsum(p[:, None] * eps * eps, 0).cpu()  # (n_dims,) Σ_k P_k ε_k²
+                bounded = bounded_covariance(var[active][:, None, None], sigma[active, None], floor)
+                new[active] = bounded[:, 0, 0]
             else:
                 s = cost_to_go[d][0]  # (K, T) reversed: column τ is step i = N − 1 − τ
                 probs = upd.eliteness_weights(s, self.eliteness, valid)  # (K, T) Eq. 9
                 n_steps = s.shape[1]
                 w = torch.arange(1, n_steps + 1, dtype=torch.float64, device=s.device)  # N − i
-                p_bar = probs @ (w / w.sum())  # (K,) P̄_k
-                sample = torch.einsum("k,kjb,kjc->jbc", p_bar, eps, eps).cpu()  # (n_dims, B, B)
-                n_basis = cov.shape[-1]
-                for j, on in enumerate(active):
-                    if on:
-                        scale = sigma[j].expand(n_basis)
-                        new[j] = bounded_covariance(sample[j], scale, floor)
+                p_bar = rp.fsum(probs * (w / rp.fsum(w, 0)), 1)  # (K,) P̄_k
+                weighted = p_bar[:, None, None] * eps  # (K, n_dims, B)
+                outer = weighted[:, :, :, None] * eps[:, :, None, :]  # (K, n_dims, B, B)
+                sample = rp.fsum(outer, 0).cpu()  # (n_dims, B, B) Σ_k P̄_k ε ε ᵀ
+                scale = sigma[active, None].expand(-1, cov.shape[-1])  # (n_active, B)
+                pending.setdefault(cov.shape[-1], []).append((i, active, sample[active], scale))
             out.append(new)
+        for parts in pending.values():
+            samples = torch.cat([sample for _, _, sample, _ in parts])  # (Σ n_active, B, B)
+            scales = torch.cat([scale for _, _, _, scale in parts])  # (Σ n_active, B)
+            bounded = bounded_covariance(samples, scales, floor).split(
+                [len(scale) for _, _, _, scale in parts]
+            )
+            for (i, active, _, _), value in zip(parts, bounded, strict=True):
+                new = out[i]
+                assert new is not None
+                new[active] = value
         return out
 
     def _extra_state(self) -> dict[str, Any]:
@@ -504,13 +512,13 @@ class PI2(RolloutOptimizer):
         probabilities of Eq. 9 are one float64 exponential of (K, T), and Eq. 10–11 one
         (D·B × K) @ (K × T) product (:func:`~torchdmp.pi2_updates.shape_update_fast`). Large
         K is processed in blocks of roll-outs, so that each block's float64 work stays in
-        cache. float64 is kept where it matters numerically: the cost-to-go sums (over T
-        steps, whose differences between roll-outs set the weights), the exponentials and
-        their sums, and the (T, D·B)-sized work after the products; the two large products
-        run in the model's dtype (float32 for a float32 model: the noise is exact in it, the
-        weights in [0, 1] are rounded by at most 6e-8 relative, the control cost's
-        roll-out-dependent part to about 1e-6 relative, and the updates agree with float64
-        ones to about 1e-7 of their size; the tests hold them to 1e-5).
+        cache. Everything is float64 (a float32 model's noise is exact in it).
+
+        **Reproducible.** Every number that reaches the parameters, the covariances or the
+        result is computed with exactly rounded elementwise operations, sequential
+        cumulative sums and the primitives of :mod:`torchdmp.reproducible` (fixed-order sums,
+        exact products, exp): the same bits on every CPU, vector width and thread count, and
+        each roll-out's cost-to-go and weight independent of the other roll-outs' layout.
 
         One host sync decides the path: when every cost-to-go lies within ±1e300 (so every
         roll-out is valid and nothing overflows), Eq. 9 is computed directly
@@ -547,7 +555,7 @@ class PI2(RolloutOptimizer):
                     )
                 theta = g["params"][0].detach()
                 if self._explored(g):
-                    eps = self._pending[i].to(_compute_dtype(theta.dtype))
+                    eps = self._pending[i].to(torch.float64)
                     basis = self._basis(i, g, eps.dtype)
                     shapes[d] = (i, eps, basis)
                     if g["control_cost"] > 0:
@@ -556,7 +564,7 @@ class PI2(RolloutOptimizer):
                     # the part of the control cost shared by all roll-outs (Σ_{j>0} ½ r |θ|²),
                     # left out of S (it moves no weight) and added exactly to S_0
                     theta64 = theta.to(torch.float64).reshape(-1)
-                    constant = torch.dot(theta64, theta64) * (
+                    constant = rp.dot(theta64, theta64) * (
                         0.5 * g["control_cost"] * (act.shape[0] - 1)
                     )
                     constants.append((d, constant))
@@ -604,7 +612,7 @@ class PI2(RolloutOptimizer):
         def result(skipped: bool) -> PI2Result:
             return PI2Result(
                 costs=totals,
-                total_costs=totals.sum(1),
+                total_costs=rp.fsum(totals, 1),
                 weights=w0,
                 goal_weights=goal_w,
                 effective_sample_size=upd.effective_sample_size(w0),

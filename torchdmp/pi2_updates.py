@@ -4,6 +4,17 @@ Shapes: K roll-outs, T time steps of one primitive, D dimensions, B basis functi
 Every function is batched over roll-outs and time; none loops over single roll-outs, time
 steps or dimensions in Python (the linear-in-K forms used by PI2.step process a large K in
 blocks of roll-outs, for cache locality).
+
+**Reproducibility.** The functions PI2.step and PIBB.step use (:func:`eliteness_weights`,
+:func:`eliteness_weights_fast`, :func:`goal_update`, :func:`subsequent_costs`,
+:func:`effective_sample_size` and the linear-in-K forms below) give the same bits on every
+CPU, thread count and batch: they use only exactly rounded elementwise operations, torch's
+sequential ``cumsum`` (a fixed-order chain of additions) and the primitives of
+:mod:`torchdmp.reproducible` (fixed-order sums, exact products, exp). Each roll-out's
+numbers depend only on that roll-out (and the sums over all K on the K values alone, not on
+blocks or threads). The readable rules :func:`projected_noise_coefficients`,
+:func:`control_cost`, :func:`cost_to_go` and :func:`shape_update` keep torch's own kernels:
+they are independent references for the tests.
 """
 
 from __future__ import annotations
@@ -12,9 +23,14 @@ from typing import NamedTuple
 
 import torch
 
+from torchdmp import reproducible as rp
+from torchdmp import reproducible_linalg as rl
+
 
 def reverse_cumsum(x: torch.Tensor) -> torch.Tensor:
-    """Σ_{j ≥ i} x_j along the last dimension."""
+    """Σ_{j ≥ i} x_j along the last dimension, summed sequentially from the last element
+    (torch's CPU ``cumsum`` is a plain running sum: the same order, so the same bits,
+    everywhere)."""
     return x.flip(-1).cumsum(-1).flip(-1)
 
 
@@ -95,7 +111,7 @@ def eliteness_weights(
     # h · (S − min) itself may overflow near the largest float: divide first there
     z = torch.where(torch.isfinite(z), z, -eliteness * (half_diff / half_span))
     z = torch.where(mask, z, -torch.inf)
-    return torch.softmax(z, dim=0)
+    return rp.softmax(z, dim=0)
 
 
 def shape_update(
@@ -119,8 +135,9 @@ def shape_update(
 
 
 def goal_update(weights: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-    """δg = Σ_k P_k ε^g_k (Eq. 15 / 22): (K,) weights, (K, D) noise → (D,)."""
-    return weights @ noise
+    """δg = Σ_k P_k ε^g_k (Eq. 15 / 22): (K,) weights, (K, D) noise → (D,), in a fixed order
+    (:func:`~torchdmp.reproducible.fsum`)."""
+    return rp.fsum(weights[:, None] * noise, 0)
 
 
 def subsequent_costs(total_costs: torch.Tensor) -> torch.Tensor:
@@ -130,7 +147,7 @@ def subsequent_costs(total_costs: torch.Tensor) -> torch.Tensor:
 
 def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
     """1 / Σ_k P_k², between 1 (one roll-out dominates) and K (uniform). (K, …) → (…)."""
-    return 1.0 / (weights * weights).sum(0)
+    return 1.0 / rp.fsum(weights * weights, 0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,6 +169,25 @@ def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
 # the float64 (K, T) work of a block stays in the processor's cache.
 # ---------------------------------------------------------------------------------------------
 
+#: largest K·M·T for which :func:`weighted_sums` forms the products elementwise
+ELEMENTWISE_SUM_ELEMENTS = 2**16
+
+
+def weighted_sums(noise: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Σ_k ε_{k,j} e_{k,t}: (K, M) float64, (K, T) float64 → (M, T), the same bits everywhere.
+
+    For K·M·T ≤ :data:`ELEMENTWISE_SUM_ELEMENTS` the products are formed elementwise and
+    summed over k in :func:`~torchdmp.reproducible.fsum`'s order (a handful of small
+    operations); otherwise as one exact product (:func:`~torchdmp.reproducible.matmul`).
+    Which form is used depends on the shapes only, and each entry depends only on column j
+    of ``noise`` and column t of ``weights``.
+    """
+    k, m = noise.shape
+    if k * m * weights.shape[1] <= ELEMENTWISE_SUM_ELEMENTS:
+        return rp.fsum(noise[:, :, None] * weights[:, None, :], 0)
+    return rp.matmul(noise.T, weights)
+
+
 #: float64 elements per block of roll-outs (1 MiB), see :func:`block_rows`
 BLOCK_ELEMENTS = 2**17
 
@@ -171,6 +207,8 @@ class ShapeBasis(NamedTuple):
             the diagonal halved: contracted with the upper triangle of a symmetrised matrix
             F + Fᵀ it gives Σ_{b,c} F_{bc} w_{t,b} w_{t,c} / (w_tᵀ w_t), with half the products
             of the full B² contraction.
+        outer_split: ``outer`` in float64 split for :func:`~torchdmp.reproducible.matmul`
+            (:func:`~torchdmp.reproducible.split_rows`), (3T, 3·B(B+1)/2).
         average: (T, B) float64, (N − t) w_{t,j}² / Σ_i (N − i) w_{i,j}: Eq. 11 applied to
             [δθ_t]_j = c_t w_{t,j}.
         triu: (B(B+1)/2,) flat indices b·B + c, b ≤ c, of the upper triangle of a B × B matrix.
@@ -180,6 +218,7 @@ class ShapeBasis(NamedTuple):
     outer: torch.Tensor
     average: torch.Tensor
     triu: torch.Tensor
+    outer_split: torch.Tensor
 
 
 def shape_basis(
@@ -196,11 +235,11 @@ def shape_basis(
     dtype = activations.dtype if dtype is None else dtype
     w = activations.detach().to(torch.float64)
     n, b = w.shape
-    norm = (w * w).sum(-1)  # (T,)
+    norm = rp.fsum(w * w, -1)  # (T,)
     inverse = torch.where(norm > 0, 1.0 / norm.clamp_min(torch.finfo(norm.dtype).tiny), 0.0)
     projector = w * inverse[:, None]  # (T, B)
     time_weight = torch.arange(n, 0, -1, dtype=torch.float64, device=w.device)[:, None] * w
-    average = time_weight * w / time_weight.sum(0)  # (T, B)
+    average = time_weight * w / rp.fsum(time_weight, 0)  # (T, B)
     rows, cols = torch.triu_indices(b, b, device=w.device)
     factor = torch.where(rows == cols, 0.5, 1.0).to(torch.float64)
     outer = projector[:, rows] * w[:, cols] * factor  # (T, B(B+1)/2)
@@ -213,11 +252,13 @@ def shape_basis(
     def flushed(x: torch.Tensor) -> torch.Tensor:
         return torch.where(x.abs() < torch.finfo(x.dtype).tiny, 0.0, x).contiguous()
 
+    outer = flushed(outer.to(dtype))
     return ShapeBasis(
         projector=flushed(projector),
-        outer=flushed(outer.to(dtype)),
+        outer=outer,
         average=flushed(average),
         triu=rows * b + cols,
+        outer_split=rp.split_rows(outer.to(torch.float64)),
     )
 
 
@@ -225,17 +266,21 @@ def control_terms(theta: torch.Tensor, noise: torch.Tensor, basis: ShapeBasis) -
     """Σ_d |θ_d + M_t ε_{k,d}|² − |θ|² of Eq. 7 (R = r I): (D, B), (K, D, B) → (K, T).
 
     The k-dependent part of the control cost ½ (θ + M_t ε)ᵀ R (θ + M_t ε) = ½ r (|θ|² + this),
-    in the dtype of ``noise`` and the time order of ``basis``. Computed as
+    in float64 and the time order of ``basis``. Computed as
     Σ_{b,c} F_{k,bc} w_{t,b} w_{t,c} / (w_tᵀ w_t) with F_k = ε_kᵀ (ε_k + 2 θ) (B × B; its
     contraction with the symmetric w wᵀ equals that of εᵀε + εᵀθ + θᵀε), so that no (K, D, T)
-    array is formed. |θ|² is left out because it is the same for every roll-out: it shifts
-    S_t alike for all k and so changes no probability of Eq. 9; PI2 adds it exactly, in
-    float64, to the costs it reports.
+    array is formed: F by fixed-order sums over D, the contraction by one exact product
+    (:func:`~torchdmp.reproducible.matmul`), so each row depends only on its roll-out. |θ|²
+    is left out because it is the same for every roll-out: it shifts S_t alike for all k and
+    so changes no probability of Eq. 9; PI2 adds it exactly, in float64, to the costs it
+    reports.
     """
     k, _, b = noise.shape
-    f = torch.bmm(noise.transpose(1, 2), torch.add(noise, theta.to(noise.dtype), alpha=2.0))
+    eps = noise.to(torch.float64)
+    shifted = eps + 2.0 * theta.to(torch.float64)  # (K, D, B)
+    f = rp.fsum(eps[:, :, :, None] * shifted[:, :, None, :], 1)  # (K, B, B)
     sym = (f + f.transpose(1, 2)).reshape(k, b * b).index_select(1, basis.triu)
-    return sym @ basis.outer.T
+    return rp.matmul(None, sym.T, a_split=basis.outer_split).T  # (K, T)
 
 
 def cost_to_go_reversed(
@@ -280,7 +325,7 @@ def cost_to_go_reversed(
             x.copy_(immediate[a : a + rows].flip(-1))
         if control is not None:
             ctrl = control_terms(theta, noise[a : a + rows], basis).to(torch.float64)
-            x[:, 1:].add_(ctrl[:, :-1], alpha=factor)  # (same-dtype adds are the fast ones)
+            x[:, 1:] += ctrl[:, :-1] * factor
         x[:, 0] += terminal[a : a + rows]
         x.cumsum_(-1)
         lo.append(x.amin(0))
@@ -304,29 +349,27 @@ def shape_update_fast(
     ``costs`` (K, T) float64 with its per-step ``lo`` = min and ``hi`` = max over roll-outs
     (as from :func:`cost_to_go_reversed`), in the time order of ``basis``; noise (K, D, B).
     Per block of roll-outs e_{k,t} = exp(−h (S_{k,t} − lo_t) / max(hi_t − lo_t, 1e-10)) in
-    float64 (the largest e_t is exactly 1), summed to Σ_k e_{k,t} in float64, and
-    Σ_k e_{k,t} ε_k accumulated in one (D·B × K) @ (K × T) product in the dtype of ``noise``
-    (float32 for a float32 model: the noise is exact in it, and e ∈ (0, 1] is rounded once);
-    then :func:`shape_update_batched` with P = e / Σ e. Nothing can overflow when every cost
-    is within ±1e300 and h·1e10 is finite; the caller checks that, and otherwise uses
-    :func:`eliteness_weights` (which handles every case) and :func:`shape_update_batched`.
+    float64 (:func:`~torchdmp.reproducible.exp`; the largest e_t is exactly 1), then over
+    all K at once Σ_k e_{k,t} (:func:`~torchdmp.reproducible.fsum`) and Σ_k e_{k,t} ε_k
+    (:func:`weighted_sums`: fixed-order sums, or one exact (D·B × K) @ (K × T) product for
+    large K), float64; then :func:`shape_update_batched` with P = e / Σ e. The blocks change
+    no bit of the result. Nothing can overflow when every cost is within ±1e300 and h·1e10
+    is finite; the caller checks that, and otherwise uses :func:`eliteness_weights` (which
+    handles every case) and :func:`shape_update_batched`.
     """
     k, d, b = noise.shape
     n = costs.shape[1]
     rows = block_rows(n) if rows is None else rows
-    scale = (hi - lo).clamp_min_(1e-10).reciprocal_().mul_(-eliteness)
-    flat = noise.reshape(k, d * b)
+    scale = -eliteness / (hi - lo).clamp_min(1e-10)  # (T,)
+    flat = noise.reshape(k, d * b).to(torch.float64)
     if k <= rows:
-        e = (costs - lo).mul_(scale).exp_()
-        sums = e.sum(0)
-        weighted = flat.T @ e.to(noise.dtype)
+        e = rp.exp((costs - lo) * scale)  # (K, T)
     else:
-        sums = torch.zeros(n, dtype=torch.float64, device=costs.device)
-        weighted = torch.zeros((d * b, n), dtype=noise.dtype, device=costs.device)
+        e = torch.empty((k, n), dtype=torch.float64, device=costs.device)
         for a in range(0, k, rows):
-            e = (costs[a : a + rows] - lo).mul_(scale).exp_()
-            sums += e.sum(0)
-            weighted.addmm_(flat[a : a + rows].T, e.to(noise.dtype))
+            e[a : a + rows] = rp.exp((costs[a : a + rows] - lo) * scale)
+    sums = rp.fsum(e, 0)  # (T,)
+    weighted = weighted_sums(flat, e)  # (D·B, T)
     return _shape_update_from_sums(weighted, basis, d, b, sums)
 
 
@@ -336,11 +379,12 @@ def shape_update_batched(
     """δθ of Eq. 10–11 without (K, D, T) arrays: (K, T), (K, D, B) → (D, B), float64.
 
     ``weights`` are the probabilities P_{k,t} of Eq. 9, in the time order of ``basis``. The
-    one large product Σ_k P_{k,t} ε_k, (T × K) @ (K × D·B), runs in the dtype of ``noise``
-    (float32 for a float32 model; P ∈ [0, 1] is rounded once); the rest in float64.
+    one large product Σ_k P_{k,t} ε_k, (D·B × K) @ (K × T), is :func:`weighted_sums`;
+    everything is float64.
     """
     k, d, b = noise.shape
-    weighted = noise.reshape(k, d * b).T @ weights.to(noise.dtype)  # (D·B, T)
+    flat = noise.reshape(k, d * b).to(torch.float64)
+    weighted = weighted_sums(flat, weights.to(torch.float64))  # (D·B, T)
     return _shape_update_from_sums(weighted, basis, d, b)
 
 
@@ -353,11 +397,12 @@ def _shape_update_from_sums(
 ) -> torch.Tensor:
     """Eq. 10–11 from Σ_k e_{k,t} ε_k (D·B, T), in float64: c_{d,t} = projector_t · Σ_k P ε_{k,d}
     (P = e / sums, or e itself), so that δθ_t = c_t w_t; then δθ_{d,j} = Σ_t c_{d,t}
-    average_{t,j} (D, B)."""
-    coeff = (weighted.to(torch.float64).reshape(d, b, -1) * basis.projector.T).sum(1)  # (D, T)
+    average_{t,j} (D, B), with fixed-order sums (:func:`~torchdmp.reproducible_linalg.bmm`)."""
+    projected = weighted.to(torch.float64).reshape(d, b, -1) * basis.projector.T  # (D, B, T)
+    coeff = rp.fsum(projected, 1)  # (D, T)
     if sums is not None:
         coeff = coeff / sums
-    return coeff @ basis.average
+    return rl.bmm(coeff, basis.average)  # (D, B)
 
 
 def eliteness_weights_fast(costs: torch.Tensor, eliteness: float) -> torch.Tensor:
@@ -365,9 +410,10 @@ def eliteness_weights_fast(costs: torch.Tensor, eliteness: float) -> torch.Tenso
 
     P_k = e_k / Σ_l e_l with e_k = exp(−h (S_k − min S) / max(max S − min S, 1e-10)): fewer
     operations, no masking and no overflow guard (the caller checks the bounds, under which
-    nothing overflows when h·1e10 is finite). ``costs`` (K, …) → (K, …), in its dtype.
+    nothing overflows when h·1e10 is finite). ``costs`` (K, …) → (K, …), in its dtype, with
+    :func:`~torchdmp.reproducible.exp` and :func:`~torchdmp.reproducible.fsum`.
     """
     lo = costs.amin(0)
-    scale = (costs.amax(0) - lo).clamp_min_(1e-10).reciprocal_().mul_(-eliteness)
-    e = (costs - lo).mul_(scale).exp_()
-    return e / e.sum(0)
+    scale = -eliteness / (costs.amax(0) - lo).clamp_min(1e-10)
+    e = rp.exp((costs - lo) * scale)
+    return e / rp.fsum(e, 0)

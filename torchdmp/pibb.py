@@ -10,6 +10,8 @@ import torch
 
 from torchdmp import _checks
 from torchdmp import pi2_updates as upd
+from torchdmp import reproducible as rp
+from torchdmp import reproducible_linalg as rl
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.optimizer import RolloutOptimizer, RolloutResult
 
@@ -63,6 +65,11 @@ class PIBB(RolloutOptimizer):
     by the end of a session. ``covariance_rate`` α < 1 mixes the old covariance in (α = 1,
     the default, is the rule above without memory). Coordinates with σ = 0 inside an
     explored group stay unexplored.
+
+    **Reproducible.** The weights, the update, the covariance (its Cholesky factor for
+    sampling, the eigendecomposition of the bound) and the reported costs use only exactly
+    rounded operations and the primitives of :mod:`torchdmp.reproducible` and
+    :mod:`torchdmp.reproducible_linalg`: the same bits on every CPU and thread count.
 
     Loop, cost contract, non-finite costs, ``min_valid`` and saved states are those of
     :class:`~torchdmp.optimizer.RolloutOptimizer` (as for :class:`~torchdmp.PI2`); the
@@ -151,7 +158,7 @@ class PIBB(RolloutOptimizer):
             return super().current_sigma(group)
         i = next(j for j, g in enumerate(self.param_groups) if g is group)
         std = torch.zeros(int(self._active.numel()), dtype=torch.float64)
-        std[self._active] = self._covariance.diagonal().sqrt()
+        std[self._active] = rp.sqrt(self._covariance.diagonal())
         part = self._unflatten(std[None])[i][0].detach().to("cpu", torch.float64)
         return part.amax(-1) if part.dim() == 2 else part
 
@@ -172,9 +179,9 @@ class PIBB(RolloutOptimizer):
             return noise
         m = self._covariance.shape[0]
         z = torch.randn((k, m), generator=self._generator, dtype=torch.float64)  # (K, m)
-        chol = torch.linalg.cholesky(self._covariance)  # (m, m), Σ = L Lᵀ
+        chol = rl.cholesky(self._covariance)  # (m, m), Σ = L Lᵀ
         flat = torch.zeros((k, int(self._active.numel())), dtype=torch.float64)  # (K, n)
-        flat[:, self._active] = z @ chol.T
+        flat[:, self._active] = rp.matmul(z, chol.T)  # (K, m): ε_k = L z_k, row by row
         return self._unflatten(flat)
 
     # ------------------------------------------------------------------ update
@@ -195,7 +202,7 @@ class PIBB(RolloutOptimizer):
         """
         costs = self._parse_step(immediate, terminal)
         per_prim, valid = self.episode_costs(costs)  # (K, D), (K,)
-        total = per_prim.sum(1)  # (K,)
+        total = rp.fsum(per_prim, 1)  # (K,)
         weights = upd.eliteness_weights(total, self.eliteness, valid)  # (K,) Eq. 9
         sigmas = tuple(self.current_sigma(g) for g in self.param_groups)
 
@@ -214,7 +221,7 @@ class PIBB(RolloutOptimizer):
             return result(skipped=True)
         assert self._pending is not None
         eps = self._flatten(self._pending)  # (K, n)
-        delta = weights @ eps  # (n,)  Σ_k P_k ε_k
+        delta = rp.fsum(weights[:, None] * eps, 0)  # (n,)  Σ_k P_k ε_k
         current = self._flat_parameters().to(delta.device)
         new_flat = self._unflatten((current + delta)[None])
         members = set(self._flat_groups())
@@ -224,7 +231,7 @@ class PIBB(RolloutOptimizer):
         new_covariance = None
         if self._covariance is not None:
             e = eps[:, self._active.to(eps.device)].cpu()  # (K, m)
-            sample_cov = (weights.cpu()[:, None] * e).T @ e  # (m, m) Σ_k P_k ε_k ε_kᵀ
+            sample_cov = rp.matmul((weights.cpu()[:, None] * e).T, e)  # (m, m) Σ_k P_k ε_k ε_kᵀ
             mixed = (
                 1.0 - self.covariance_rate
             ) * self._covariance + self.covariance_rate * sample_cov
@@ -284,20 +291,23 @@ def bounded_covariance(cov: torch.Tensor, scale: torch.Tensor, floor: float) -> 
 
     With S = diag(s), S⁻¹ Σ S⁻¹ = V Λ Vᵀ (symmetrised first), the result is
     S V max(Λ, λ²) Vᵀ S: symmetric, positive definite, and every eigenvalue of the whitened
-    covariance at least λ².
+    covariance at least λ². The eigendecomposition is :func:`~torchdmp.reproducible_linalg.eigh`
+    and the product :func:`~torchdmp.reproducible_linalg.bmm`: the same bits everywhere, each
+    matrix of a batch independent of the others.
 
     Args:
-        cov: (m, m) covariance estimate (e.g. Σ_k P_k ε_k ε_kᵀ).
-        scale: (m,) s > 0, the initial standard deviation of each coordinate.
+        cov: (…, m, m) covariance estimates (e.g. Σ_k P_k ε_k ε_kᵀ).
+        scale: (…, m) s > 0, the initial standard deviation of each coordinate.
         floor: λ > 0.
 
     Returns:
-        (m, m) float64.
+        (…, m, m) float64.
     """
-    inv = 1.0 / scale  # (m,)
-    white = cov * inv[:, None] * inv[None, :]  # (m, m) S⁻¹ Σ S⁻¹
-    white = 0.5 * (white + white.T)
-    values, vectors = torch.linalg.eigh(white)  # (m,), (m, m)
+    cov = cov.to(torch.float64)
+    inv = 1.0 / scale.to(torch.float64)  # (…, m)
+    white = cov * inv[..., :, None] * inv[..., None, :]  # (…, m, m) S⁻¹ Σ S⁻¹
+    values, vectors = rl.eigh(white)  # (…, m), (…, m, m); symmetrises first
     values = values.clamp_min(floor**2)
-    bounded = ((vectors * values) @ vectors.T) * scale[:, None] * scale[None, :]  # S V Λ Vᵀ S
-    return 0.5 * (bounded + bounded.T)  # exactly symmetric
+    bounded = rl.bmm(vectors * values[..., None, :], vectors.mT)  # (…, m, m) V Λ Vᵀ
+    bounded = bounded * scale[..., :, None] * scale[..., None, :]  # S V Λ Vᵀ S
+    return 0.5 * (bounded + bounded.mT)  # exactly symmetric

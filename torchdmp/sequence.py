@@ -7,6 +7,7 @@ from collections.abc import Iterable, Sequence
 import torch
 from torch import nn
 
+from torchdmp import reproducible
 from torchdmp.dmp import DMP, Coupling
 from torchdmp.exceptions import InvalidArgumentError
 from torchdmp.rollout import Rollout, SequenceRollout
@@ -188,6 +189,6 @@ def end_errors(
     gaps, speeds = [], []
     for dmp, out in zip(sequence.primitives, rollout.primitives, strict=True):
         last = out.positions[..., -1, dims]
-        gaps.append((last - dmp.goal.detach()[..., dims]).norm(dim=-1))
-        speeds.append(out.velocities[..., -1, dims].norm(dim=-1))
+        gaps.append(reproducible.norm(last - dmp.goal.detach()[..., dims], -1))
+        speeds.append(reproducible.norm(out.velocities[..., -1, dims], -1))
     return torch.stack(gaps, -1), torch.stack(speeds, -1)

@@ -33,7 +33,6 @@ def test_bad_values_exit_2(argv, tmp_path) -> None:
 
 def test_a_run_resumes_and_gives_the_same_results(tmp_path, capsys) -> None:
     pytest.importorskip("matplotlib")
-    pytest.importorskip("cmaes")
     argv = ["--out", str(tmp_path), "--tasks", "viapoint3", "--seeds", "2", "--n-updates", "2"]
     argv += ["--methods", "pi2-hierarchical", "pibb-cma", "cmaes", "adam", "--no-tensorboard"]
     argv += ["--no-progress"]

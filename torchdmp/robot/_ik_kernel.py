@@ -1,11 +1,12 @@
 """Compiled time loop of the differential IK (:meth:`TaskSpaceMapper.map`), numba.
 
-:func:`track` runs all T steps of all K roll-outs of the lean loop
-(``TaskSpaceMapper._track_lean``) in one call. Per roll-out and step it evaluates, with the
-equations of :mod:`torchdmp.robot.serial_chain` and :mod:`torchdmp.robot.kinematics`,
+:func:`track` runs all T steps of all K roll-outs of the tracking loop in one call, and
+:func:`solve` the static IK of :meth:`TaskSpaceMapper.solve_pose`. Per roll-out and step they
+evaluate, with the equations of :mod:`torchdmp.robot.serial_chain` and
+:mod:`torchdmp.robot.kinematics`,
 
-    M_i(q_i) = A_i + sin q_i (A_i [a_i]_x) + (1 - cos q_i) (A_i (a_i a_i^T - I))
-    P_i = M_1 ... M_i,   T_ee = P_n T_tool,   z_i = R(P_i) a_i,
+    M_i(q_i) = (A_i + sin q_i (A_i [a_i]_x)) + (1 - cos q_i) (A_i (a_i a_i^T - I))
+    P_1 = M_1,  P_i = P_(i-1) M_i,   T_ee = P_n T_tool,   z_i = R(P_i) a_i,
     J_i = [z_i x (p_ee - p_i) ; z_i]
     e_p = x_des - x(q),  e_o = vec(R) G,  v = [e_p ; k_o e_o] / dt
     lambda^2 = lambda_0^2, or lambda_0^2 + lambda_s^2 (1 - min(s_min^2 / eps^2, 1)) when the
@@ -14,17 +15,19 @@ equations of :mod:`torchdmp.robot.serial_chain` and :mod:`torchdmp.robot.kinemat
     qd = z + J^T (J J^T + lambda^2 I)^-1 (v - J z)
     q <- clip(q + qd dt, lo, hi)
 
-The prefix products are taken one after the other (the numpy chain doubles), J J^T + lambda^2 I
-(symmetric positive definite) is solved by a Cholesky factorisation (numpy: LU), and s_min^2,
-the smallest eigenvalue of J J^T, comes from cyclic Jacobi rotations (numpy: LAPACK's
-``eigvalsh``). The numbers therefore agree with the numpy loop to round-off, not bit for bit
-(tests/robot/test_ik_jit.py: ~1e-15 rad over thousands of steps, clip flags identical).
-Where the loop is itself chaotic (targets beyond reach, most joints clipped: the numpy loop
-moves by radians when a target moves by 1e-15 m) the two part ways like any two orders of
-summation. Each roll-out is computed on its own, so a row of the batch is bit for bit what the
-same roll-out gives alone, as in the numpy loop.
+J J^T + lambda^2 I (symmetric positive definite) is solved by a Cholesky factorisation, and
+s_min^2, the smallest eigenvalue of J J^T, comes from cyclic Jacobi rotations
+(t = 1 / (|theta| + sqrt(theta^2 + 1))). Every sum runs from 0.0 in index order, only
++ - * / and sqrt (correctly rounded, IEEE 754) are used besides libm's sin and cos, and numba
+compiles without fastmath (no contraction to fused multiply-adds, no reordering) and without
+Intel SVML (:mod:`torchdmp._jit`): each roll-out is computed on its own, so a row of the
+batch is bit for bit what the same roll-out gives alone, on any x86-64 CPU.
 
-Every function here is None when numba is not in use (:mod:`torchdmp._jit`).
+The ``*_numpy`` functions are the same operations vectorised over the K roll-outs (each
+numpy ufunc call rounds each element once, as a scalar operation does): the loops of
+:class:`TaskSpaceMapper` without numba, bit for bit equal to the compiled ones.
+
+Every compiled function here is None when numba is not in use (:mod:`torchdmp._jit`).
 """
 
 from __future__ import annotations
@@ -39,10 +42,17 @@ __all__ = [
     "affine_product",
     "chain_frames",
     "cholesky",
+    "cholesky_numpy",
     "cholesky_solve",
+    "cholesky_solve_numpy",
     "end_poses",
+    "jacobian",
     "min_eigenvalue",
+    "min_eigenvalue_numpy",
+    "solve",
     "track",
+    "velocity",
+    "velocity_numpy",
 ]
 
 #: Jacobi sweeps stop once the off-diagonal sum of squares is below this fraction of the
@@ -115,7 +125,7 @@ def min_eigenvalue(a: np.ndarray, work: np.ndarray) -> float:
                 if apq == 0.0:
                     continue
                 theta = (work[q, q] - work[p, p]) / (2.0 * apq)
-                t = 1.0 / (abs(theta) + math.hypot(theta, 1.0))
+                t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
                 if theta < 0.0:
                     t = -t
                 c = 1.0 / math.sqrt(t * t + 1.0)
@@ -132,7 +142,8 @@ def min_eigenvalue(a: np.ndarray, work: np.ndarray) -> float:
                 work[q, p] = 0.0
     low = work[0, 0]
     for i in range(1, m):
-        low = min(low, work[i, i])
+        if work[i, i] < low:
+            low = work[i, i]
     return low
 
 
@@ -204,6 +215,137 @@ def end_poses(
 
 
 @kernel()
+def jacobian(
+    frames: np.ndarray, end: np.ndarray, axes: np.ndarray, z_axes: bool, jac: np.ndarray
+) -> None:
+    """Geometric Jacobian ``jac`` (6, n) from the joint frames (n, 3, 4) and the end frame
+    (3, 4): J_i = [z_i x (p_ee - p_i) ; z_i], z_i = R(P_i) a_i (the third column of P_i
+    when ``z_axes``), (R a)_r = (R_r0 a_0 + R_r1 a_1) + R_r2 a_2."""
+    n = frames.shape[0]
+    for i in range(n):
+        if z_axes:
+            z0, z1, z2 = frames[i, 0, 2], frames[i, 1, 2], frames[i, 2, 2]
+        else:
+            a0, a1, a2 = axes[i, 0], axes[i, 1], axes[i, 2]
+            z0 = frames[i, 0, 0] * a0 + frames[i, 0, 1] * a1 + frames[i, 0, 2] * a2
+            z1 = frames[i, 1, 0] * a0 + frames[i, 1, 1] * a1 + frames[i, 1, 2] * a2
+            z2 = frames[i, 2, 0] * a0 + frames[i, 2, 1] * a1 + frames[i, 2, 2] * a2
+        d0 = end[0, 3] - frames[i, 0, 3]
+        d1 = end[1, 3] - frames[i, 1, 3]
+        d2 = end[2, 3] - frames[i, 2, 3]
+        jac[0, i] = z1 * d2 - z2 * d1
+        jac[1, i] = z2 * d0 - z0 * d2
+        jac[2, i] = z0 * d1 - z1 * d0
+        jac[3, i] = z0
+        jac[4, i] = z1
+        jac[5, i] = z2
+
+
+@kernel()
+def velocity(
+    q: np.ndarray,
+    target: np.ndarray,
+    end: np.ndarray,
+    jac: np.ndarray,
+    orientation_map: np.ndarray,
+    rest: np.ndarray,
+    zone_lower: np.ndarray,
+    zone_upper: np.ndarray,
+    zones_disjoint: bool,
+    dt: float,
+    orientation_gain: float,
+    null_gain: float,
+    limit_gain: float,
+    damping2: float,
+    singular_damping2: float,
+    threshold2: float,
+    qd: np.ndarray,
+) -> bool:
+    """One step's joint velocity ``qd`` (n,) toward ``target`` (3,) from q (n,), given the
+    end frame ``end`` (3, 4) and the Jacobian ``jac`` (6, n) at q (module docstring; each sum
+    from 0.0 in index order):
+
+        v = [x_des - x ; (k_o e_o)] / dt,  e_o,c = sum_{r,i} R_ri G_(3r+i)c
+        lambda^2 = lambda_0^2, or lambda_0^2 + lambda_s^2 (1 - min(s_min^2 / eps^2, 1))
+        z  = k_n (q_rest - q) + k_l (clip(q, lo + w, hi - w) - q)
+        qd = z + J^T (J J^T + lambda^2 I)^-1 (v - J z)
+
+    Returns True where the singular damping applied (s_min <= eps)."""
+    n = q.shape[0]
+    v = np.empty(6)
+    jjt = np.empty((6, 6))
+    shifted = np.empty((6, 6))
+    low = np.zeros((6, 6))
+    work = np.empty((6, 6))
+    rhs = np.empty(6)
+    sol = np.empty(6)
+    z = np.empty(n)
+    for r in range(3):
+        v[r] = (target[r] - end[r, 3]) / dt
+    for c in range(3):
+        e_o = 0.0
+        for r in range(3):
+            for i in range(3):
+                e_o += end[r, i] * orientation_map[3 * r + i, c]
+        v[3 + c] = (orientation_gain * e_o) / dt
+    for r in range(6):
+        for c in range(r + 1):
+            acc = 0.0
+            for i in range(n):
+                acc += jac[r, i] * jac[c, i]
+            jjt[r, c] = acc
+            jjt[c, r] = acc
+            shifted[r, c] = acc
+            shifted[c, r] = acc
+    for r in range(6):
+        shifted[r, r] -= threshold2
+    lam2 = damping2
+    singular = not cholesky(shifted, low)
+    if singular:  # s_min <= eps: the smooth extra damping
+        s_min2 = min_eigenvalue(jjt, work)
+        if s_min2 < 0.0:
+            s_min2 = 0.0
+        if threshold2 > 0.0:
+            ratio2 = s_min2 / threshold2
+            if not ratio2 < 1.0:
+                ratio2 = 1.0
+        else:  # eps = 0 (x / 0 = inf, 0 / 0 = nan)
+            ratio2 = 1.0 if s_min2 > 0.0 else math.nan
+        lam2 = damping2 + singular_damping2 * (1.0 - ratio2)
+    for r in range(6):
+        jjt[r, r] += lam2
+    for j in range(n):
+        if zones_disjoint:
+            push = q[j]
+            if push < zone_lower[j]:
+                push = zone_lower[j]
+            if push > zone_upper[j]:
+                push = zone_upper[j]
+            push -= q[j]
+        else:
+            below = zone_lower[j] - q[j]
+            above = q[j] - zone_upper[j]
+            push = (below if below > 0.0 else 0.0) - (above if above > 0.0 else 0.0)
+        z[j] = null_gain * (rest[j] - q[j]) + limit_gain * push
+    for r in range(6):
+        acc = 0.0
+        for j in range(n):
+            acc += jac[r, j] * z[j]
+        rhs[r] = v[r] - acc
+    if not cholesky(jjt, low):  # lambda^2 > 0 keeps it definite: only NaN gets here
+        for r in range(6):
+            sol[r] = math.nan
+    else:
+        cholesky_solve(low, rhs, sol)
+    for j in range(n):
+        acc = 0.0
+        for r in range(6):
+            acc += jac[r, j] * sol[r]
+        qd[j] = z[j] + acc
+    return singular
+
+
+@kernel()
 def track(
     q_start: np.ndarray,
     goal: np.ndarray,
@@ -231,7 +373,8 @@ def track(
     unclipped: np.ndarray,
     singular: np.ndarray,
 ) -> None:
-    """The whole tracking loop (module docstring) for K roll-outs of T steps, in place.
+    """The whole tracking loop (module docstring) for K roll-outs of T steps, in place:
+    q_(t+1) = clip(q_t + qd_t dt, lo, hi) with qd_t of :func:`velocity` toward goal[k, t].
 
     Args:
         q_start: (K, n) joints at t = 0.
@@ -254,111 +397,260 @@ def track(
     m_i = np.empty((3, 4))
     end = np.empty((3, 4))
     jac = np.empty((6, n))
-    z_vec = np.empty(3)
-    jjt = np.empty((6, 6))
-    shifted = np.empty((6, 6))
-    low = np.empty((6, 6))
-    work = np.empty((6, 6))
-    v = np.empty(6)
-    rhs = np.empty(6)
-    sol = np.empty(6)
-    z = np.empty(n)
+    qd = np.empty(n)
     for k in range(n_rollouts):
         for j in range(n):
             qs[k, 0, j] = q_start[k, j]
             unclipped[k, 0, j] = q_start[k, j]
         for t in range(n_steps):
             q = qs[k, t]
-            # ---- forward kinematics: M_i(q_i), prefix products P_i, T_ee
             chain_frames(q, offsets, a_sin, a_cos, tool, frames, m_i, end)
-            # ---- geometric Jacobian J_i = [z_i x (p_ee - p_i) ; z_i]
-            for i in range(n):
-                if z_axes:
-                    for r in range(3):
-                        z_vec[r] = frames[i, r, 2]
-                else:
-                    for r in range(3):
-                        z_vec[r] = (
-                            frames[i, r, 0] * axes[i, 0]
-                            + frames[i, r, 1] * axes[i, 1]
-                            + frames[i, r, 2] * axes[i, 2]
-                        )
-                d0 = end[0, 3] - frames[i, 0, 3]
-                d1 = end[1, 3] - frames[i, 1, 3]
-                d2 = end[2, 3] - frames[i, 2, 3]
-                jac[0, i] = z_vec[1] * d2 - z_vec[2] * d1
-                jac[1, i] = z_vec[2] * d0 - z_vec[0] * d2
-                jac[2, i] = z_vec[0] * d1 - z_vec[1] * d0
-                jac[3, i] = z_vec[0]
-                jac[4, i] = z_vec[1]
-                jac[5, i] = z_vec[2]
-            # ---- task-space velocity v = [e_p ; k_o e_o] / dt, e_o = vec(R) G
-            for r in range(3):
-                v[r] = (goal[k, t, r] - end[r, 3]) / dt
-            for c in range(3):
-                e_o = 0.0
-                for r in range(3):
-                    for i in range(3):
-                        e_o += end[r, i] * orientation_map[3 * r + i, c]
-                v[3 + c] = (orientation_gain * e_o) / dt
-            # ---- J J^T, the singular-damping test and lambda^2
-            for r in range(6):
-                for c in range(r + 1):
-                    acc = 0.0
-                    for i in range(n):
-                        acc += jac[r, i] * jac[c, i]
-                    jjt[r, c] = acc
-                    jjt[c, r] = acc
-                    shifted[r, c] = acc
-            for r in range(6):
-                shifted[r, r] -= threshold2
-            lam2 = damping2
-            if not cholesky(shifted, low):  # s_min <= eps: the smooth extra damping
-                singular[k, t] = True
-                s_min2 = min_eigenvalue(jjt, work)
-                if s_min2 < 0.0:
-                    s_min2 = 0.0
-                if threshold2 > 0.0:
-                    ratio2 = min(s_min2 / threshold2, 1.0)
-                else:  # eps = 0 (numpy: x / 0 = inf, 0 / 0 = nan)
-                    ratio2 = 1.0 if s_min2 > 0.0 else math.nan
-                lam2 = damping2 + singular_damping2 * (1.0 - ratio2)
-            else:
-                singular[k, t] = False
-            for r in range(6):
-                jjt[r, r] += lam2
-            # ---- null-space velocity z: rest-posture pull and joint-limit push
+            jacobian(frames, end, axes, z_axes, jac)
+            singular[k, t] = velocity(
+                q, goal[k, t], end, jac, orientation_map, rest, zone_lower, zone_upper,
+                zones_disjoint, dt, orientation_gain, null_gain, limit_gain, damping2,
+                singular_damping2, threshold2, qd,
+            )  # fmt: skip
             for j in range(n):
-                if zones_disjoint:
-                    push = q[j]
-                    if push < zone_lower[j]:
-                        push = zone_lower[j]
-                    if push > zone_upper[j]:
-                        push = zone_upper[j]
-                    push -= q[j]
-                else:
-                    push = max(zone_lower[j] - q[j], 0.0) - max(q[j] - zone_upper[j], 0.0)
-                z[j] = null_gain * (rest[j] - q[j]) + limit_gain * push
-            # ---- qd = z + J^T (J J^T + lambda^2 I)^-1 (v - J z)
-            for r in range(6):
-                acc = 0.0
-                for j in range(n):
-                    acc += jac[r, j] * z[j]
-                rhs[r] = v[r] - acc
-            if not cholesky(jjt, low):  # lambda^2 > 0 keeps it definite: only NaN gets here
-                for r in range(6):
-                    sol[r] = math.nan
-            else:
-                cholesky_solve(low, rhs, sol)
-            # ---- explicit Euler step and the clip to the joint limits
-            for j in range(n):
-                acc = 0.0
-                for r in range(6):
-                    acc += jac[r, j] * sol[r]
-                step = q[j] + (z[j] + acc) * dt
+                step = q[j] + qd[j] * dt
                 unclipped[k, t + 1, j] = step
                 if step < lower[j]:
                     step = lower[j]
                 if step > upper[j]:
                     step = upper[j]
                 qs[k, t + 1, j] = step
+
+
+@kernel()
+def solve(
+    q_start: np.ndarray,
+    position: np.ndarray,
+    iterations: int,
+    tol: float,
+    max_step: float,
+    offsets: np.ndarray,
+    a_sin: np.ndarray,
+    a_cos: np.ndarray,
+    tool: np.ndarray,
+    axes: np.ndarray,
+    z_axes: bool,
+    orientation_map: np.ndarray,
+    rest: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    zone_lower: np.ndarray,
+    zone_upper: np.ndarray,
+    zones_disjoint: bool,
+    dt: float,
+    orientation_gain: float,
+    null_gain: float,
+    limit_gain: float,
+    damping2: float,
+    singular_damping2: float,
+    threshold2: float,
+    q_out: np.ndarray,
+) -> None:
+    """Static IK of :meth:`TaskSpaceMapper.solve_pose` for K roll-outs, each on its own: up
+    to ``iterations`` times, stop once |x_des - x(q)| < ``tol``, else aim at
+    x + (x_des - x) min(max_step / max(|x_des - x|, 1e-12), 1) and take
+    q <- clip(q + qd dt, lo, hi) with qd of :func:`velocity` (|e|^2 = (e_0^2 + e_1^2) + e_2^2).
+
+    Args:
+        q_start: (K, n) start; position: (K, 3) targets x_des.
+        iterations, tol, max_step: as in :meth:`TaskSpaceMapper.solve_pose`.
+        the model and gains: as in :func:`track` (dt: the pseudo time step).
+        q_out: (K, n) out: the solution.
+    """
+    n = q_start.shape[1]
+    frames = np.empty((n, 3, 4))
+    m_i = np.empty((3, 4))
+    end = np.empty((3, 4))
+    jac = np.empty((6, n))
+    qd = np.empty(n)
+    aim = np.empty(3)
+    for k in range(q_start.shape[0]):
+        q = q_out[k]
+        for j in range(n):
+            q[j] = q_start[k, j]
+        for _ in range(iterations):
+            chain_frames(q, offsets, a_sin, a_cos, tool, frames, m_i, end)
+            g0 = position[k, 0] - end[0, 3]
+            g1 = position[k, 1] - end[1, 3]
+            g2 = position[k, 2] - end[2, 3]
+            dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            if dist < tol:
+                break
+            scale = max_step / (dist if dist > 1e-12 else 1e-12)
+            if not scale < 1.0:
+                scale = 1.0
+            aim[0] = end[0, 3] + g0 * scale
+            aim[1] = end[1, 3] + g1 * scale
+            aim[2] = end[2, 3] + g2 * scale
+            jacobian(frames, end, axes, z_axes, jac)
+            velocity(
+                q, aim, end, jac, orientation_map, rest, zone_lower, zone_upper,
+                zones_disjoint, dt, orientation_gain, null_gain, limit_gain, damping2,
+                singular_damping2, threshold2, qd,
+            )  # fmt: skip
+            for j in range(n):
+                step = q[j] + qd[j] * dt
+                if step < lower[j]:
+                    step = lower[j]
+                if step > upper[j]:
+                    step = upper[j]
+                q[j] = step
+
+
+# --------------------------------------------------------------------------- numpy versions
+def cholesky_numpy(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cholesky` of K symmetric matrices a (K, m, m) at once, in the same order:
+    returns (ok (K,), the lower factors (K, m, m)); a factor is meaningless where not ok."""
+    k, m = a.shape[0], a.shape[1]
+    low = np.zeros_like(a)
+    ok = np.ones(k, dtype=bool)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(m):
+            d = a[:, j, j]
+            for p in range(j):
+                d = d - low[:, j, p] * low[:, j, p]
+            ok &= d > 0.0  # also NaN
+            d = np.sqrt(d)
+            low[:, j, j] = d
+            s = a[:, j + 1 :, j]  # (K, m - j - 1)
+            for p in range(j):
+                s = s - low[:, j + 1 :, p] * low[:, j, p, None]
+            low[:, j + 1 :, j] = s / d[:, None]
+    return ok, low
+
+
+def cholesky_solve_numpy(low: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`cholesky_solve` for K factors ``low`` (K, m, m) and right-hand sides b (K, m)."""
+    m = low.shape[1]
+    x = np.empty_like(b)
+    for i in range(m):  # L y = b
+        s = b[:, i]
+        for p in range(i):
+            s = s - low[:, i, p] * x[:, p]
+        x[:, i] = s / low[:, i, i]
+    for i in range(m - 1, -1, -1):  # L^T x = y
+        s = x[:, i]
+        for p in range(i + 1, m):
+            s = s - low[:, p, i] * x[:, p]
+        x[:, i] = s / low[:, i, i]
+    return x
+
+
+def min_eigenvalue_numpy(a: np.ndarray) -> np.ndarray:
+    """:func:`min_eigenvalue` of K symmetric matrices a (K, m, m) at once: each matrix
+    takes the rotations (and stops after the sweep) that it takes alone."""
+    k, m = a.shape[0], a.shape[1]
+    work = a.copy()
+    frob2 = np.zeros(k)
+    for i in range(m):
+        for j in range(m):
+            frob2 = frob2 + a[:, i, j] * a[:, i, j]
+    active = np.ones(k, dtype=bool)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for _ in range(_JACOBI_SWEEPS):
+            off = np.zeros(k)
+            for p in range(m - 1):
+                for q in range(p + 1, m):
+                    off = off + work[:, p, q] * work[:, p, q]
+            active &= off > _JACOBI_TOL * frob2  # also NaN: give up
+            if not active.any():
+                break
+            for p in range(m - 1):
+                for q in range(p + 1, m):
+                    rows = np.nonzero(active & (work[:, p, q] != 0.0))[0]
+                    if rows.size == 0:
+                        continue
+                    w = work[rows]  # (R, m, m)
+                    apq = w[:, p, q]
+                    theta = (w[:, q, q] - w[:, p, p]) / (2.0 * apq)
+                    t = 1.0 / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
+                    t = np.where(theta < 0.0, -t, t)
+                    c = 1.0 / np.sqrt(t * t + 1.0)
+                    s = t * c
+                    wkp, wkq = w[:, :, p].copy(), w[:, :, q].copy()  # W P: columns p and q
+                    w[:, :, p] = c[:, None] * wkp - s[:, None] * wkq
+                    w[:, :, q] = s[:, None] * wkp + c[:, None] * wkq
+                    wpk, wqk = w[:, p, :].copy(), w[:, q, :].copy()  # P^T (W P): rows p, q
+                    w[:, p, :] = c[:, None] * wpk - s[:, None] * wqk
+                    w[:, q, :] = s[:, None] * wpk + c[:, None] * wqk
+                    w[:, p, q] = 0.0
+                    w[:, q, p] = 0.0
+                    work[rows] = w
+    low = work[:, 0, 0]
+    for i in range(1, m):
+        low = np.where(work[:, i, i] < low, work[:, i, i], low)
+    return low
+
+
+def velocity_numpy(
+    q: np.ndarray,
+    target: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    jac: np.ndarray,
+    orientation_map: np.ndarray,
+    rest: np.ndarray,
+    zone_lower: np.ndarray,
+    zone_upper: np.ndarray,
+    zones_disjoint: bool,
+    dt: float,
+    orientation_gain: float,
+    null_gain: float,
+    limit_gain: float,
+    damping2: float,
+    singular_damping2: float,
+    threshold2: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`velocity` for K roll-outs at once, bit for bit: q (K, n), target (K, 3), the
+    end frame's position (K, 3) and rotation (K, 3, 3) and the Jacobian (K, 6, n) at q ->
+    (qd (K, n), singular (K,))."""
+    k, n = q.shape
+    v = np.empty((k, 6))
+    v[:, :3] = (target - position) / dt
+    e_o = np.zeros((k, 3))
+    for r in range(3):
+        for i in range(3):
+            e_o = e_o + rotation[:, r, i, None] * orientation_map[3 * r + i]
+    v[:, 3:] = (orientation_gain * e_o) / dt
+    jjt = np.zeros((k, 6, 6))
+    for i in range(n):
+        jjt = jjt + jac[:, :, None, i] * jac[:, None, :, i]
+    diag = np.arange(6)
+    shifted = jjt.copy()
+    shifted[:, diag, diag] -= threshold2
+    ok, _ = cholesky_numpy(shifted)
+    singular = ~ok
+    lam2 = np.full(k, damping2)
+    if singular.any():  # s_min <= eps: the smooth extra damping
+        s_min2 = min_eigenvalue_numpy(jjt[singular])
+        s_min2 = np.where(s_min2 < 0.0, 0.0, s_min2)
+        if threshold2 > 0.0:
+            ratio2 = s_min2 / threshold2
+            ratio2 = np.where(ratio2 < 1.0, ratio2, 1.0)
+        else:  # eps = 0 (x / 0 = inf, 0 / 0 = nan)
+            ratio2 = np.where(s_min2 > 0.0, 1.0, np.nan)
+        lam2[singular] = damping2 + singular_damping2 * (1.0 - ratio2)
+    jjt[:, diag, diag] += lam2[:, None]
+    if zones_disjoint:
+        push = np.where(q < zone_lower, zone_lower, q)
+        push = np.where(push > zone_upper, zone_upper, push) - q
+    else:
+        below, above = zone_lower - q, q - zone_upper
+        push = np.where(below > 0.0, below, 0.0) - np.where(above > 0.0, above, 0.0)
+    z = null_gain * (rest - q) + limit_gain * push  # (K, n)
+    acc = np.zeros((k, 6))
+    for j in range(n):
+        acc = acc + jac[:, :, j] * z[:, j, None]
+    rhs = v - acc
+    ok, low = cholesky_numpy(jjt)  # lambda^2 > 0 keeps it definite: only NaN fails
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sol = cholesky_solve_numpy(low, rhs)
+    sol[~ok] = np.nan
+    acc = np.zeros((k, n))
+    for r in range(6):
+        acc = acc + jac[:, r, :] * sol[:, r, None]
+    return z + acc, singular

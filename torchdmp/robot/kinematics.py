@@ -19,20 +19,27 @@ rest posture and pushes joints away from their limits (zone width w). Accelerati
 built from the shipped MJCF.
 
 The sequential loops of :meth:`TaskSpaceMapper.map` and :meth:`TaskSpaceMapper.solve_pose`
-(one tiny (K, 7) batch per step) evaluate J and x with
-:class:`~torchdmp.robot.serial_chain.SerialChain`, a lean numpy copy of that chain, and do
-the per-step linear algebra in numpy; on such small arrays this is 7-10x faster per step than
-pytorch-kinematics' generic torch FK and agrees with it to round-off. With numba
-(:mod:`torchdmp._jit`) and a float64 mapper, the time loop of :meth:`TaskSpaceMapper.map` runs
-instead as one compiled call, :func:`torchdmp.robot._ik_kernel.track`: the same equations for
-all T steps of all K roll-outs, 15-20x faster again (a few microseconds per step for K = 6),
-agreeing with the numpy loop to round-off (~1e-15 rad; not bit for bit). The public
-:meth:`~TaskSpaceMapper.forward` / :meth:`~TaskSpaceMapper.jacobian` and the error reports
-still use pytorch-kinematics.
+evaluate J and x with :class:`~torchdmp.robot.serial_chain.SerialChain`, a lean copy of the
+pytorch-kinematics chain, and solve by Cholesky factorisation (s_min by Jacobi rotations).
+With numba (:mod:`torchdmp._jit`) and a float64 mapper they run as compiled calls,
+:func:`torchdmp.robot._ik_kernel.track` and :func:`~torchdmp.robot._ik_kernel.solve`; without,
+as the same operations vectorised over the roll-outs in numpy
+(:func:`~torchdmp.robot._ik_kernel.velocity_numpy`), with the same bits.
+
+Reproducibility: every roll-out is computed on its own (each stops the static IK on its own
+error) and every floating-point operation of the result path is exactly rounded (+ - * /,
+sqrt; sin, cos and asin from libm), summed in a fixed order and never handed to a BLAS,
+LAPACK, MKL or a vectorised torch kernel: a roll-out's joint trajectory and error reports are
+the same bits alone or in any batch, for any thread count, on any x86-64 CPU
+(tests/robot/test_reproducible_robot.py). Finite differences: qd_t = (q_(t+1) - q_t) / dt,
+qdd_t = (qd_(t+1) - qd_(t-1)) / (2 dt) inside and one-sided at the ends (as
+``torch.gradient``). The public :meth:`~TaskSpaceMapper.forward` /
+:meth:`~TaskSpaceMapper.jacobian` still use pytorch-kinematics (not reproducible bit for bit).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -41,9 +48,12 @@ import numpy as np
 import torch
 
 from torchdmp import _checks
+from torchdmp import reproducible as rp
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError, UnreachableError
 from torchdmp.robot._ik_kernel import end_poses as _end_poses
+from torchdmp.robot._ik_kernel import solve as _solve_kernel
 from torchdmp.robot._ik_kernel import track as _track_kernel
+from torchdmp.robot._ik_kernel import velocity_numpy
 from torchdmp.robot.model import (
     GRASP_SITE,
     REST_POSTURE,
@@ -106,10 +116,16 @@ class JointTrajectory:
 def orientation_error_angle(rot: torch.Tensor, rot_des: torch.Tensor) -> torch.Tensor:
     """Angle (rad) of the rotation between ``rot`` (..., 3, 3) and ``rot_des`` (3, 3).
 
-    Uses |R - R_des|_F = 2 sqrt(2) sin(theta / 2), which stays finite everywhere.
+    theta = 2 asin(min(|R - R_des|_F / (2 sqrt 2), 1)), from |R - R_des|_F = 2 sqrt(2)
+    sin(theta / 2), which stays finite everywhere. The Frobenius norm is summed in a fixed
+    order (:func:`torchdmp.reproducible.norm`) and asin is libm's, element by element, so an
+    angle does not depend on the batch or the CPU (no gradient flows).
     """
-    frob = torch.linalg.matrix_norm(rot - rot_des)  # (...)
-    return 2.0 * torch.asin(torch.clamp(frob / (2.0 * np.sqrt(2.0)), 0.0, 1.0))
+    diff = (rot - rot_des).reshape(*rot.shape[:-2], 9)  # (..., 9)
+    ratio = torch.clamp(rp.norm(diff, dim=-1) / (2.0 * math.sqrt(2.0)), 0.0, 1.0)  # (...)
+    flat = ratio.detach().cpu().reshape(-1).tolist()
+    angle = torch.tensor([2.0 * math.asin(v) for v in flat], dtype=rot.dtype)
+    return angle.reshape(ratio.shape).to(rot.device)
 
 
 def _orientation_error_vector(rot: torch.Tensor, rot_des: torch.Tensor) -> torch.Tensor:
@@ -131,6 +147,17 @@ def _orientation_error_map(rot_des: np.ndarray) -> np.ndarray:
     return g.reshape(9, 3)
 
 
+def _central_difference(qd: torch.Tensor, dt: float) -> torch.Tensor:
+    """d/dt of qd (K, T, 7) sampled every dt, as ``torch.gradient`` (T >= 2):
+    (qd_(t+1) - qd_(t-1)) / (2 dt) inside, (qd_1 - qd_0) / dt and (qd_(T-1) - qd_(T-2)) / dt
+    at the ends; elementwise, so each roll-out's the same bits in any batch."""
+    out = torch.empty_like(qd)
+    out[:, 1:-1] = (qd[:, 2:] - qd[:, :-2]) / (2.0 * dt)
+    out[:, :1] = (qd[:, 1:2] - qd[:, :1]) / dt
+    out[:, -1:] = (qd[:, -1:] - qd[:, -2:-1]) / dt
+    return out
+
+
 @dataclass(frozen=True)
 class _LoopConstants:
     """The mapper's targets and limits as numpy arrays, for the lean sequential loops."""
@@ -142,9 +169,6 @@ class _LoopConstants:
     zone_lower: np.ndarray  # (7,) lo + w
     zone_upper: np.ndarray  # (7,) hi - w
     zones_disjoint: bool  # lo + w <= hi - w for every joint
-    eye: np.ndarray  # (6, 6) I
-    damping_eye: np.ndarray  # (6, 6) lambda_0^2 I
-    threshold_eye: np.ndarray  # (6, 6) eps^2 I
 
 
 def _reach_geometry() -> tuple[np.ndarray, float, np.ndarray]:
@@ -160,10 +184,19 @@ def _reach_geometry() -> tuple[np.ndarray, float, np.ndarray]:
     shoulder = d.xpos[m.body("wam_link2").id].copy()
     elbow = d.xpos[m.body("wam_link4").id]
     wrist = d.xpos[m.body("wam_link6").id]
-    reach = float(np.linalg.norm(elbow - shoulder) + np.linalg.norm(wrist - elbow))
+    reach = math.sqrt(_dot3(elbow - shoulder, elbow - shoulder)) + math.sqrt(
+        _dot3(wrist - elbow, wrist - elbow)
+    )
     link7 = m.body("wam_link7").id
-    offset = d.xmat[link7].reshape(3, 3).T @ (d.site_xpos[m.site(GRASP_SITE).id] - d.xpos[link7])
+    rot7 = d.xmat[link7].reshape(3, 3)
+    tip = d.site_xpos[m.site(GRASP_SITE).id] - d.xpos[link7]
+    offset = np.array([_dot3(rot7[:, c], tip) for c in range(3)])  # R_7^T (p_site - p_7)
     return shoulder, reach, offset
+
+
+def _dot3(a: np.ndarray, b: np.ndarray) -> float:
+    """(a_0 b_0 + a_1 b_1) + a_2 b_2 of two 3-vectors, as Python floats (fixed order)."""
+    return (float(a[0]) * float(b[0]) + float(a[1]) * float(b[1])) + float(a[2]) * float(b[2])
 
 
 def _numeric(value: object, name: str, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -355,7 +388,6 @@ class TaskSpaceMapper:
 
         lower, upper = arr(self.lower), arr(self.upper)
         zone_lower, zone_upper = lower + self.limit_zone, upper - self.limit_zone
-        eye = np.eye(6, dtype=self.lean_chain.dtype)
         return _LoopConstants(
             orientation_map=_orientation_error_map(arr(self.orientation)),
             rest_posture=arr(self.rest_posture),
@@ -364,34 +396,18 @@ class TaskSpaceMapper:
             zone_lower=zone_lower,
             zone_upper=zone_upper,
             zones_disjoint=bool(np.all(zone_lower <= zone_upper)),
-            eye=eye,
-            damping_eye=self.damping**2 * eye,
-            threshold_eye=self.singular_threshold**2 * eye,
         )
 
-    def _damped_jjt(self, jjt: np.ndarray, const: _LoopConstants) -> np.ndarray:
-        """J J^T + lambda^2 I (K, 6, 6) with lambda^2 of the module docstring, from J J^T.
-
-        lambda^2 = lambda_0^2 unless s_min < eps, which a Cholesky factorisation of
-        J J^T - eps^2 I rules out more cheaply than the eigenvalues; for all roll-outs at once,
-        and, when that fails, for each roll-out (so each row is what it would be alone).
-        """
-        try:
-            np.linalg.cholesky(jjt - const.threshold_eye)
-        except np.linalg.LinAlgError:  # some s_min <= eps: the smooth extra damping
-            pass
-        else:
-            return jjt + const.damping_eye
-        s_min2 = np.maximum(np.linalg.eigvalsh(jjt)[:, 0], 0.0)  # (K,) smallest sigma^2
-        ratio2 = np.minimum(s_min2 / self.singular_threshold**2, 1.0)
-        for k in range(jjt.shape[0]):
-            try:
-                np.linalg.cholesky(jjt[k] - const.threshold_eye)
-            except np.linalg.LinAlgError:
-                continue
-            ratio2[k] = 1.0
-        lam2 = self.damping**2 + self.singular_damping**2 * (1.0 - ratio2)  # (K,)
-        return jjt + lam2[:, None, None] * const.eye
+    def _loop_gains(self) -> dict[str, float]:
+        """The scalar gains of the lean loops, by the kernels' argument names."""
+        return {
+            "orientation_gain": self.orientation_gain,
+            "null_gain": self.null_gain,
+            "limit_gain": self.limit_gain,
+            "damping2": self.damping**2,
+            "singular_damping2": self.singular_damping**2,
+            "threshold2": self.singular_threshold**2,
+        }
 
     def _step_velocity_lean(
         self,
@@ -407,25 +423,26 @@ class TaskSpaceMapper:
         Same equations, arranged for few operations: e_o = vec(R) G (linear in R),
         max(0, lo + w - q) - max(0, q - (hi - w)) = clip(q, lo + w, hi - w) - q (exactly, where
         lo + w <= hi - w), and
-        qd = J+ v + (I - J+ J) z = z + J^T (J J^T + lambda^2 I)^-1 (v - J z) (one solve).
+        qd = J+ v + (I - J+ J) z = z + J^T (J J^T + lambda^2 I)^-1 (v - J z) (one Cholesky
+        solve), computed by :func:`~torchdmp.robot._ik_kernel.velocity_numpy`: the compiled
+        kernel's operations, so each row is the bits it has alone and in the kernel.
         """
         jac, pos, rot = self.lean_chain.jacobian(q) if kinematics is None else kinematics
-        e_p = target - pos  # (K, 3)
-        # one (1, 9) @ (9, 3) product per roll-out: the same routine for any K, so that a row's
-        # result never depends on the others (a single (K, 9) @ (9, 3) product would switch
-        # BLAS kernels with K)
-        e_o = (rot.reshape(-1, 1, 9) @ const.orientation_map)[:, 0]  # (K, 3)
-        v = np.concatenate([e_p, self.orientation_gain * e_o], axis=-1) / dt  # (K, 6)
-        jac_t = jac.transpose(0, 2, 1)  # (K, 7, 6)
-        jjt = jac @ jac_t  # (K, 6, 6)
-        a = self._damped_jjt(jjt, const)  # (K, 6, 6)
-        if const.zones_disjoint:
-            push = np.minimum(np.maximum(q, const.zone_lower), const.zone_upper) - q
-        else:  # overlapping zones (a joint narrower than 2 w)
-            push = np.maximum(const.zone_lower - q, 0.0) - np.maximum(q - const.zone_upper, 0.0)
-        z = self.null_gain * (const.rest_posture - q) + self.limit_gain * push  # (K, 7)
-        rhs = v[:, :, None] - jac @ z[:, :, None]  # (K, 6, 1)
-        return z + (jac_t @ np.linalg.solve(a, rhs))[:, :, 0]  # (K, 7)
+        qd, _ = velocity_numpy(
+            np.asarray(q, dtype=np.float64),
+            np.asarray(target, dtype=np.float64),
+            pos,
+            rot,
+            jac,
+            const.orientation_map,
+            const.rest_posture,
+            const.zone_lower,
+            const.zone_upper,
+            const.zones_disjoint,
+            dt,
+            **self._loop_gains(),
+        )
+        return qd.astype(self.lean_chain.dtype, copy=False)
 
     def _lean_forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`forward` by the lean chain, compiled where numba is in use: q (..., 7) ->
@@ -452,9 +469,11 @@ class TaskSpaceMapper:
         return _numeric(positions, name, self.dtype, self.device)
 
     def _check_reach(self, targets: torch.Tensor) -> torch.Tensor:
-        """(..., 3) targets -> (...) bool: wrist centre within the arm's reach."""
-        wrist = targets - self.orientation @ self._tool_offset  # (..., 3)
-        return (wrist - self._shoulder).norm(dim=-1) <= self._reach - 1e-6
+        """(..., 3) targets -> (...) bool: wrist centre within the arm's reach,
+        |x - R_des o - p_shoulder| <= reach (sums in a fixed order)."""
+        tool = rp.dot(self.orientation, self._tool_offset, dim=-1)  # (3,) R_des o
+        wrist = targets - tool  # (..., 3)
+        return rp.norm(wrist - self._shoulder, dim=-1) <= self._reach - 1e-6
 
     # ------------------------------------------------------------------ public API
     def solve_pose(
@@ -476,7 +495,8 @@ class TaskSpaceMapper:
             position: (K, 3) or (3,) target grasp-site positions.
             q_guess: (K, 7) or (7,) start; default the rest posture.
             iterations: maximal number of iterations.
-            tol: stop once every position error is below this (m).
+            tol: a roll-out stops once its own position error is below this (m), so that
+                it is the same alone and in any batch.
             max_step: largest Cartesian step per iteration (m).
 
         Returns:
@@ -511,8 +531,8 @@ class TaskSpaceMapper:
             )
         solve = self._solve_reference if self._reference_loops else self._solve_lean
         q = solve(q, x, iterations, tol, max_step)
-        pos, _ = self.forward(q)
-        err = (pos - x).norm(dim=-1)
+        pos, _ = self.forward(q) if self._reference_loops else self._lean_forward(q)
+        err = rp.norm(pos - x, dim=-1)
         if self.on_unreachable == "raise" and bool((err > self.tolerance).any()):
             bad = int(torch.argmax(err))
             raise UnreachableError(
@@ -524,37 +544,56 @@ class TaskSpaceMapper:
     def _solve_reference(
         self, q: torch.Tensor, x: torch.Tensor, iterations: int, tol: float, max_step: float
     ) -> torch.Tensor:
-        """The iterations of :meth:`solve_pose` with pytorch-kinematics; q (K, 7), x (K, 3)."""
+        """The iterations of :meth:`solve_pose` with pytorch-kinematics; q (K, 7), x (K, 3).
+        Each roll-out stops once its own error is below ``tol``."""
+        active = torch.ones(q.shape[0], dtype=torch.bool, device=q.device)
         for _ in range(iterations):
             pos, _ = self.forward(q)
             gap = x - pos  # (K, 3)
             dist = gap.norm(dim=-1, keepdim=True)  # (K, 1)
-            if bool((dist < tol).all()):
+            active = active & ~(dist[:, 0] < tol)
+            if not bool(active.any()):
                 break
             # move along the straight line toward the target, at most max_step per iteration
             target = pos + gap * torch.clamp(max_step / dist.clamp_min(1e-12), max=1.0)
             qd, _ = self._step_velocity(q, target, _SOLVE_DT)
-            q, _ = self._clip(q + qd * _SOLVE_DT)
+            q = torch.where(active[:, None], self._clip(q + qd * _SOLVE_DT)[0], q)
         return q
 
     def _solve_lean(
         self, q: torch.Tensor, x: torch.Tensor, iterations: int, tol: float, max_step: float
     ) -> torch.Tensor:
-        """:meth:`_solve_reference` in numpy with the lean chain (same steps, round-off apart)."""
+        """:meth:`_solve_reference` with the lean chain, each roll-out on its own (it stops
+        once its own error is below ``tol``): the compiled :func:`_ik_kernel.solve
+        <torchdmp.robot._ik_kernel.solve>` where numba is in use and the chain computes in
+        float64, else the same operations in numpy. q (K, 7), x (K, 3) -> (K, 7)."""
         const = self._loop_constants()
-        qn = q.detach().cpu().numpy().copy()  # (K, 7)
-        xn = x.detach().cpu().numpy()  # (K, 3)
+        chain = self.lean_chain
+        qn = np.ascontiguousarray(q.detach().cpu().numpy(), dtype=chain.dtype)  # (K, 7)
+        xn = np.ascontiguousarray(x.detach().cpu().numpy(), dtype=chain.dtype)  # (K, 3)
+        if _solve_kernel is not None and chain.dtype == np.float64:
+            out = np.empty_like(qn)
+            _solve_kernel(
+                qn, xn, int(iterations), float(tol), float(max_step),
+                *self._kernel_model(const), _SOLVE_DT, *self._loop_gains().values(), out,
+            )  # fmt: skip
+            return torch.from_numpy(out).to(dtype=self.dtype, device=self.device)
+        active = np.ones(qn.shape[0], dtype=bool)
         for _ in range(iterations):
-            kin = self.lean_chain.jacobian(qn)  # (K, 6, 7), (K, 3), (K, 3, 3)
+            kin = chain.jacobian(qn)  # (K, 6, 7), (K, 3), (K, 3, 3)
             pos = kin[1]
             gap = xn - pos  # (K, 3)
-            dist = np.sqrt((gap * gap).sum(axis=-1, keepdims=True))  # (K, 1)
-            if bool((dist < tol).all()):
+            dist = np.sqrt((gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) + gap[:, 2] * gap[:, 2])
+            active &= ~(dist < tol)  # each roll-out stops on its own error
+            if not active.any():
                 break
             # move along the straight line toward the target, at most max_step per iteration
-            target = pos + gap * np.minimum(max_step / np.maximum(dist, 1e-12), 1.0)
+            scale = max_step / np.where(dist > 1e-12, dist, 1e-12)
+            scale = np.where(scale < 1.0, scale, 1.0)[:, None]  # (K, 1)
+            target = pos + gap * scale
             qd = self._step_velocity_lean(qn, target, _SOLVE_DT, const, kin)
-            qn = np.minimum(np.maximum(qn + qd * _SOLVE_DT, const.lower), const.upper)
+            step = np.minimum(np.maximum(qn + qd * _SOLVE_DT, const.lower), const.upper)
+            qn = np.where(active[:, None], step, qn)
         return torch.from_numpy(qn).to(dtype=self.dtype, device=self.device)
 
     def _track_reference(
@@ -590,9 +629,9 @@ class TaskSpaceMapper:
         return q_all, torch.from_numpy(clamped).to(device=self.device)
 
     def _track_numpy(self, q0: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The loop of :meth:`_track_lean` in numpy, one :meth:`_step_velocity_lean` per step;
-        q0 (K, 7), goal (K, T, 3) -> (q (K, T + 1, 7), q_t + qd_t dt before the clip
-        (K, T + 1, 7), whose first row is q0)."""
+        """The loop of :meth:`_track_lean` in numpy, one :meth:`_step_velocity_lean` per step
+        (the compiled loop's operations, bit for bit); q0 (K, 7), goal (K, T, 3) -> (q
+        (K, T + 1, 7), q_t + qd_t dt before the clip (K, T + 1, 7), whose first row is q0)."""
         const = self._loop_constants()
         k, n_steps = goal.shape[:2]
         qs = np.empty((k, n_steps + 1, 7), dtype=self.lean_chain.dtype)  # (K, T + 1, 7)
@@ -604,30 +643,16 @@ class TaskSpaceMapper:
             q = qs[:, t + 1] = np.minimum(np.maximum(step, const.lower), const.upper)
         return qs, unclipped
 
-    def _track_compiled(
-        self, q0: np.ndarray, goal: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The loop of :meth:`_track_numpy` in one call of the numba kernel
-        :func:`torchdmp.robot._ik_kernel.track` (float64): the same equations, to round-off
-        (the kernel multiplies the chain's frames in another order, solves by Cholesky
-        instead of LU and finds s_min by Jacobi rotations instead of LAPACK). Returns
-        (q, unclipped, singular): as :meth:`_track_numpy`, and (K, T) bool, True where a
-        step took the singular damping (s_min <= eps)."""
-        if _track_kernel is None:
-            raise RuntimeError("the compiled IK loop needs numba (torchdmp._jit)")
-        const = self._loop_constants()
+    def _kernel_model(self, const: _LoopConstants) -> tuple:
+        """The chain and the targets/limits as the kernels take them (float64, contiguous):
+        offsets, a_sin, a_cos, tool, axes, z_axes, orientation_map, rest, lower, upper,
+        zone_lower, zone_upper, zones_disjoint."""
         chain = self.lean_chain
-        k, n_steps = goal.shape[:2]
 
         def arr(a: np.ndarray) -> np.ndarray:
             return np.ascontiguousarray(a, dtype=np.float64)
 
-        qs = np.empty((k, n_steps + 1, chain.n_joints))  # (K, T + 1, 7)
-        unclipped = np.empty_like(qs)
-        singular = np.zeros((k, n_steps), dtype=np.bool_)  # (K, T)
-        _track_kernel(
-            arr(q0),
-            arr(goal),
+        return (
             arr(chain.offsets),
             arr(chain._a_sin),
             arr(chain._a_cos),
@@ -641,13 +666,28 @@ class TaskSpaceMapper:
             arr(const.zone_lower),
             arr(const.zone_upper),
             const.zones_disjoint,
+        )
+
+    def _track_compiled(
+        self, q0: np.ndarray, goal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The loop of :meth:`_track_numpy` in one call of the numba kernel
+        :func:`torchdmp.robot._ik_kernel.track` (float64): the same operations, the same
+        bits. Returns (q, unclipped, singular): as :meth:`_track_numpy`, and (K, T) bool, True
+        where a step took the singular damping (s_min <= eps)."""
+        if _track_kernel is None:
+            raise RuntimeError("the compiled IK loop needs numba (torchdmp._jit)")
+        const = self._loop_constants()
+        k, n_steps = goal.shape[:2]
+        qs = np.empty((k, n_steps + 1, self.lean_chain.n_joints))  # (K, T + 1, 7)
+        unclipped = np.empty_like(qs)
+        singular = np.zeros((k, n_steps), dtype=np.bool_)  # (K, T)
+        _track_kernel(
+            np.ascontiguousarray(q0, dtype=np.float64),
+            np.ascontiguousarray(goal, dtype=np.float64),
+            *self._kernel_model(const),
             self.dt,
-            self.orientation_gain,
-            self.null_gain,
-            self.limit_gain,
-            self.damping**2,
-            self.singular_damping**2,
-            self.singular_threshold**2,
+            *self._loop_gains().values(),
             qs,
             unclipped,
             singular,
@@ -721,13 +761,13 @@ class TaskSpaceMapper:
         track = self._track_reference if self._reference_loops else self._track_lean
         q_all, clamped_t = track(q_start, targets)  # (K, T + 1, 7), (K, T)
         qd_all = (q_all[:, 1:] - q_all[:, :-1]) * inv_dt  # (K, T, 7), after clipping
-        qdd_all = torch.gradient(qd_all, spacing=self.dt, dim=1)[0]  # (K, T, 7)
+        qdd_all = _central_difference(qd_all, self.dt)  # (K, T, 7)
         q_out = q_all[:, :-1]  # (K, T, 7)
         if self._reference_loops:
             pos, rot = self.forward(q_out)
         else:  # the lean chain (compiled where numba is): pytorch-kinematics' FK to round-off
             pos, rot = self._lean_forward(q_out)
-        pos_err = (pos - x).norm(dim=-1)  # (K, T)
+        pos_err = rp.norm(pos - x, dim=-1)  # (K, T)
         rot_err = orientation_error_angle(rot, self.orientation)  # (K, T)
         reachable = reach_ok.all(dim=1) & (pos_err.amax(dim=1) <= self.tolerance)
         if self.on_unreachable == "raise" and not bool(reachable.all()):

@@ -18,16 +18,22 @@ are unit only to float32 precision give the same matrices),
               = I + sin q [a]_x + (1 - cos q) (a a^T - I),
 
 makes M_i(q_i) = A_i + sin q_i (A_i [a_i]_x) + (1 - cos q_i) (A_i (a_i a_i^T - I)) one fused
-expression for all joints. The world frame of joint i is P_i = M_1 ... M_i (all prefixes in
-log2(n) doubling steps), with origin p_i and axis z_i = R(P_i) a_i (the joint's own rotation
-leaves its axis unchanged; the third column of P_i when a_i = e_z, as in MJCF and DH
+expression for all joints. The world frame of joint i is P_i = M_1 ... M_i (prefix products
+taken one after the other), with origin p_i and axis z_i = R(P_i) a_i (the joint's own
+rotation leaves its axis unchanged; the third column of P_i when a_i = e_z, as in MJCF and DH
 models). The geometric Jacobian of the end frame (origin p_ee), [linear; angular] in the
 base frame as pytorch-kinematics' ``jacobian_tensor`` returns it, has the columns
 
     J_i = [z_i x (p_ee - p_i) ; z_i].
 
-Everything is plain numpy on (K, ...) arrays: a handful of vectorised operations of about
-a microsecond each, instead of tens of torch operations of several microseconds each.
+Every product is written out as elementwise operations in a fixed order,
+
+    (A B)_rc = (A_r0 B_0c + A_r1 B_1c) + A_r2 B_2c  (+ A_r3 for c = 3, rigid transforms)
+
+(:func:`affine_product`), never handed to a BLAS, so each configuration's frames are the
+same bits whatever the batch, the CPU or the BLAS library, and equal, bit for bit, to the
+compiled kernels of :mod:`torchdmp.robot._ik_kernel`, which compute in the same order.
+Everything is plain numpy on (K, ...) arrays.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ import torch
 
 from torchdmp.exceptions import InvalidArgumentError
 
-__all__ = ["SerialChain", "cross"]
+__all__ = ["SerialChain", "affine_product", "cross", "matrix_product"]
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -52,6 +58,29 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return aa[..., 1:4] * bb[..., 2:5] - aa[..., 2:5] * bb[..., 1:4]
 
 
+def matrix_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a b for (..., m, p) and (..., p, n) arrays in a fixed order of summation,
+    (a b)_rc = ((a_r0 b_0c + a_r1 b_1c) + a_r2 b_2c) + ..., by elementwise operations (no
+    BLAS): for the few small constant products of the model."""
+    out = a[..., :, 0, None] * b[..., None, 0, :]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., :, i, None] * b[..., None, i, :]
+    return out
+
+
+def affine_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a b for rigid transforms stored as their top (..., 3, 4) rows (last row (0 0 0 1)
+    implied; ``b`` may also be (..., 4, 4)), elementwise in the kernels' order
+    (:func:`torchdmp.robot._ik_kernel.affine_product`):
+
+        (a b)_rc = (a_r0 b_0c + a_r1 b_1c) + a_r2 b_2c      (+ a_r3 for c = 3)
+    """
+    out = a[..., :, 0, None] * b[..., None, 0, :4] + a[..., :, 1, None] * b[..., None, 1, :4]
+    out = out + a[..., :, 2, None] * b[..., None, 2, :4]  # (..., 3, 4)
+    out[..., 3] += a[..., :, 3]
+    return out
+
+
 def _rodrigues_terms(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(3,) axis a -> (4, 4) [a]_x and a a^T - I, homogeneous with zero translation and last
     row: the sin q and (1 - cos q) terms of Rot(a, q) - I."""
@@ -59,20 +88,20 @@ def _rodrigues_terms(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k[0, 1], k[0, 2], k[1, 2] = -axis[2], axis[1], -axis[0]
     k[1, 0], k[2, 0], k[2, 1] = axis[2], -axis[1], axis[0]
     p = np.zeros((4, 4))
-    p[:3, :3] = np.outer(axis, axis) - np.eye(3)
+    p[:3, :3] = axis[:, None] * axis[None, :] - np.eye(3)
     return k, p
 
 
-def _static_offset(frame: pk.Frame) -> torch.Tensor:
+def _static_offset(frame: pk.Frame) -> np.ndarray:
     """(4, 4) float64 link offset @ joint offset of a pytorch-kinematics frame (identity if
     absent): the frame's transform relative to its parent before the joint rotation."""
     mats = [
-        torch.eye(4, dtype=torch.float64)
+        np.eye(4)
         if offset is None
-        else offset.get_matrix()[0].detach().to("cpu", torch.float64)
+        else offset.get_matrix()[0].detach().to("cpu", torch.float64).numpy()
         for offset in (frame.link.offset, frame.joint.offset)
     ]
-    return mats[0] @ mats[1]
+    return matrix_product(mats[0], mats[1])
 
 
 class SerialChain:
@@ -110,16 +139,16 @@ class SerialChain:
                 raise InvalidArgumentError(f"frame {frame.name!r} branches: not a serial chain")
             frame = frame.children[0] if frame.children else None
         offsets, axes, joint_names = [], [], []
-        acc = torch.eye(4, dtype=torch.float64)
+        acc = np.eye(4)
         for frame in frames:
             # pk's FK: world_T[f] = world_T[parent] @ (link_offset @ joint_offset) @ joint_T
-            acc = acc @ _static_offset(frame)
+            acc = matrix_product(acc, _static_offset(frame))
             kind = frame.joint.joint_type
             if kind == "revolute":
                 offsets.append(acc)
-                axes.append(frame.joint.axis.detach().to("cpu", torch.float64))
+                axes.append(frame.joint.axis.detach().to("cpu", torch.float64).numpy())
                 joint_names.append(frame.joint.name)
-                acc = torch.eye(4, dtype=torch.float64)
+                acc = np.eye(4)
             elif kind != "fixed":
                 raise InvalidArgumentError(
                     f"joint {frame.joint.name!r} is {kind}: only revolute and fixed joints are "
@@ -129,16 +158,16 @@ class SerialChain:
             raise InvalidArgumentError("the chain has no revolute joint")
         self.joint_names: tuple[str, ...] = tuple(joint_names)
         self.n_joints = len(joint_names)
-        axes_np = torch.stack(axes).numpy()  # (n, 3)
-        a = torch.stack(offsets).numpy()  # (n, 4, 4) A_i
+        axes_np = np.stack(axes)  # (n, 3)
+        a = np.stack(offsets)  # (n, 4, 4) A_i
         terms = [_rodrigues_terms(x) for x in axes_np]
         skew = np.stack([k for k, _ in terms])  # (n, 4, 4) [a_i]_x
         proj = np.stack([p for _, p in terms])  # (n, 4, 4) a_i a_i^T - I
         self.axes = axes_np.astype(self.dtype)
         self.offsets = a.astype(self.dtype)
-        self.tool = acc.numpy().astype(self.dtype)  # (4, 4)
-        self._a_sin = (a @ skew).astype(self.dtype)  # (n, 4, 4) A_i [a_i]_x
-        self._a_cos = (a @ proj).astype(self.dtype)  # (n, 4, 4) A_i (a_i a_i^T - I)
+        self.tool = acc.astype(self.dtype)  # (4, 4)
+        self._a_sin = matrix_product(a, skew).astype(self.dtype)  # (n, 4, 4) A_i [a_i]_x
+        self._a_cos = matrix_product(a, proj).astype(self.dtype)  # (n, 4, 4) A_i (a_i a_i^T - I)
         #: every axis is e_z: z_i is the third column of P_i
         self._z_axes = bool(np.array_equal(axes_np, np.tile([0.0, 0.0, 1.0], (self.n_joints, 1))))
 
@@ -152,25 +181,27 @@ class SerialChain:
         return q
 
     def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World transforms of the joint frames and of the end frame.
+        """World transforms of the joint frames and of the end frame, as their top rows.
+
+        M_i = (A_i + sin q_i A_i [a_i]_x) + (1 - cos q_i) A_i (a_i a_i^T - I), then
+        P_1 = M_1, P_i = P_(i-1) M_i and T_ee = P_n T_tool by :func:`affine_product`: the
+        same operations, so the same bits, as :func:`torchdmp.robot._ik_kernel.chain_frames`.
 
         Args:
             q: (K, n) joint angles (rad).
 
         Returns:
-            ``(frames, end)``: (K, n, 4, 4) P_i = M_1 ... M_i and (K, 4, 4) T_ee = P_n T_tool.
+            ``(frames, end)``: (K, n, 3, 4) P_i and (K, 3, 4) T_ee (last rows (0 0 0 1)).
         """
         q = self._check(q)
         s = np.sin(q)[..., None, None]  # (K, n, 1, 1)
         c1 = (1.0 - np.cos(q))[..., None, None]
-        frames = self.offsets + s * self._a_sin + c1 * self._a_cos  # (K, n, 4, 4) M_i(q_i)
-        # prefix products by doubling: after the step with offset d, frames[:, i] (0-based)
-        # holds M_j ... M_i with j = max(0, i - 2d + 1)
-        d = 1
-        while d < self.n_joints:
-            frames[:, d:] = frames[:, :-d] @ frames[:, d:]
-            d *= 2
-        return frames, frames[:, -1] @ self.tool
+        m = (self.offsets[:, :3] + s * self._a_sin[:, :3]) + c1 * self._a_cos[:, :3]
+        frames = np.empty_like(m)  # (K, n, 3, 4)
+        frames[:, 0] = m[:, 0]
+        for i in range(1, self.n_joints):
+            frames[:, i] = affine_product(frames[:, i - 1], m[:, i])
+        return frames, affine_product(frames[:, -1], self.tool)
 
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """End-frame position (K, 3) and rotation (K, 3, 3) for joints q (K, n)."""
@@ -194,7 +225,10 @@ class SerialChain:
         if self._z_axes:
             z = frames[..., :3, 2]  # (K, n, 3)
         else:
-            z = (frames[..., :3, :3] @ self.axes[:, :, None])[..., 0]  # (K, n, 3)
+            ax = self.axes[:, None, :]  # (n, 1, 3)
+            z = (frames[..., 0] * ax[..., 0] + frames[..., 1] * ax[..., 1]) + (
+                frames[..., 2] * ax[..., 2]
+            )  # (K, n, 3): R(P_i) a_i
         lin = cross(z, pos[:, None, :] - frames[..., :3, 3])  # (K, n, 3)
         jac = np.concatenate([lin, z], axis=-1).transpose(0, 2, 1)  # (K, 6, n)
         return jac, pos, end[:, :3, :3]

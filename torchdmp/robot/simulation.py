@@ -12,7 +12,11 @@ on references that are held constant over each 1/300 s control period; tau_ff go
 motor actuator. The hand has position servos on spread and the three proximal flexions.
 Because every control input is known in advance, all K roll-outs run open loop in
 ``mujoco.rollout`` threads (one MjData per thread), deterministically: each starts from the
-same settled scene with a zero warm start.
+same settled scene with a zero warm start, on an MjData reset (``mj_resetData``) before every
+batch, and its full physics state is set from its own initial state, so a roll-out's result
+does not depend on the batch, on the roll-outs simulated before it on the same MjData, nor on
+the number of threads (tests/robot/test_reproducible_robot.py). The results derived here are
+elementwise (|f| = sqrt((f_x^2 + f_y^2) + f_z^2)); MuJoCo's own arithmetic uses libm.
 
 Divergence (non-finite state, speeds above ``max_speed`` or MuJoCo's automatic reset after
 an unstable step) is flagged per roll-out; samples after it repeat the last valid sample,
@@ -244,6 +248,7 @@ class MujocoExecutor:
         qvel[..., self._arm_dof] = qd
         qacc[..., self._arm_dof] = qdd
         force = np.empty((k, n, m.nv))
+        mujoco.mj_resetData(m, d)  # nothing left over from an earlier call
         d_qpos, d_qvel, d_qacc, d_force = d.qpos, d.qvel, d.qacc, d.qfrc_inverse
         inverse = mujoco.mj_inverse
         for i in range(k):
@@ -356,6 +361,8 @@ class MujocoExecutor:
         m, s = self.model, self.substeps
         ctrl = np.repeat(self._controls(q_, qd_, qdd_, hand_), s, axis=1)  # (K, T*s, nu)
         init = self.initial_states(q_[:, 0], hand_[:, 0], object_qpos)  # (K, nstate)
+        for d in self._datas:  # every roll-out starts from a pristine MjData
+            mujoco.mj_resetData(m, d)
         state, sens = self._runner.rollout(
             [m] * k,
             self._datas,
@@ -407,7 +414,8 @@ class MujocoExecutor:
 
         finger = np.stack([get(nm) for nm in _FINGER_SENSORS], axis=-2)  # (K, T, 3, 4)
         contact = finger[..., 0] > 0.5  # (K, T, 3)
-        force = np.linalg.norm(finger[..., 1:], axis=-1)  # (K, T, 3)
+        fx, fy, fz = finger[..., 1], finger[..., 2], finger[..., 3]
+        force = np.sqrt((fx * fx + fy * fy) + fz * fz)  # (K, T, 3), in a fixed order
         obj_pos, obj_quat = get("object_pos"), get("object_quat")
         tt = lambda a: torch.as_tensor(np.ascontiguousarray(a))  # noqa: E731
         return ExecutionResult(

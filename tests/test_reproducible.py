@@ -1,0 +1,139 @@
+"""torchdmp.reproducible against exact references (math, fractions), and its invariances."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from fractions import Fraction
+
+import numpy as np
+import pytest
+import torch
+
+from torchdmp import reproducible as R
+from torchdmp import reproducible_linalg as L
+
+F64 = torch.float64
+
+
+def _ulps(got: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return np.abs(got - ref) / np.spacing(np.abs(ref))
+
+
+def test_exp_is_within_one_ulp_of_math_exp_and_handles_the_edges() -> None:
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-708, 709, 20000), rng.uniform(-3, 3, 20000)])
+    got = R.exp(torch.from_numpy(x)).numpy()
+    ref = np.array([math.exp(v) for v in x])
+    assert _ulps(got, ref).max() <= 1.0
+    edges = torch.tensor([0.0, -0.0, -1e4, 1e4, math.inf, -math.inf, math.nan, 710.0, -746.0])
+    out = R.exp(edges.to(F64)).tolist()
+    assert out[:2] == [1.0, 1.0] and out[2] == 0.0 and out[3] == math.inf
+    assert out[4] == math.inf and out[5] == 0.0 and math.isnan(out[6])
+    assert out[7] == math.inf and out[8] == 0.0
+    # gradual underflow: exp(-740) is subnormal, within one subnormal step of math.exp
+    assert abs(R.exp(torch.tensor(-740.0, dtype=F64)).item() - math.exp(-740.0)) <= 5e-324
+
+
+def test_sqrt_is_within_one_ulp_of_ieee_sqrt_and_handles_the_edges() -> None:
+    rng = np.random.default_rng(1)
+    x = np.abs(rng.standard_normal(20000)) * 10.0 ** rng.integers(-300, 300, 20000)
+    got = R.sqrt(torch.from_numpy(x)).numpy()
+    assert _ulps(got, np.sqrt(x)).max() <= 1.0
+    edges = R.sqrt(torch.tensor([0.0, -0.0, 5e-324, math.inf, -1.0, math.nan, 4.0], dtype=F64))
+    assert edges[:2].tolist() == [0.0, -0.0] and math.copysign(1, edges[1].item()) == -1
+    assert edges[2].item() == pytest.approx(math.sqrt(5e-324), rel=1e-15)
+    assert edges[3].item() == math.inf and math.isnan(edges[4]) and math.isnan(edges[5])
+    assert edges[6].item() == 2.0
+
+
+def test_matmul_is_exact_to_one_rounding_and_each_column_is_independent_of_the_rest() -> None:
+    rng = np.random.default_rng(2)
+    a = torch.from_numpy(rng.standard_normal((40, 13)) * 10.0 ** rng.integers(-3, 3, (40, 1)))
+    b = torch.from_numpy(rng.standard_normal((13, 60)))
+    c = R.matmul(a, b)
+    for i, j in [(0, 0), (5, 17), (39, 59), (20, 33)]:
+        exact = sum(Fraction(a[i, k].item()) * Fraction(b[k, j].item()) for k in range(13))
+        assert abs(c[i, j].item() - float(exact)) <= math.ulp(abs(float(exact)))
+    split = R.split_rows(a)
+    for m in (1, 2, 5, 8, 33):
+        assert torch.equal(R.matmul(None, b[:, :m], a_split=split), c[:, :m])
+    # a column in another position of another batch gives the same bits
+    assert torch.equal(R.matmul(a, b[:, [7]])[:, 0], c[:, 7])
+    torch.testing.assert_close(c, a @ b, rtol=1e-13, atol=1e-12)  # BLAS rounds too
+
+
+def test_matmul_of_float32_operands_rounds_once_and_passes_gradients() -> None:
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(30, 9, generator=g, dtype=F64)
+    b = torch.randn(9, 4, generator=g).requires_grad_()
+    c = R.matmul(a, b)
+    assert c.dtype == torch.float32
+    torch.testing.assert_close(c, (a @ b.detach().double()).float(), rtol=0, atol=0)
+    c.sum().backward()
+    torch.testing.assert_close(b.grad, a.sum(0)[:, None].float().expand(9, 4))
+
+
+def test_fsum_order_is_fixed_and_pairwise() -> None:
+    # (1e16 + 1) + (-1e16 + 1) in the pairwise order x0 + x2, x1 + x3
+    x = torch.tensor([1e16, 1.0, -1e16, 1.0], dtype=F64)
+    assert R.fsum(x).item() == (1e16 + -1e16) + (1.0 + 1.0)
+    y = torch.arange(7.0, dtype=F64)
+    assert R.fsum(y).item() == 21.0 and R.fsum(y[:0]).item() == 0.0
+    z = torch.randn(6, 5, 11, dtype=F64)
+    assert torch.equal(R.fsum(z, 1)[2:3], R.fsum(z[2:3], 1))
+    assert R.fsum(z, 1, keepdim=True).shape == (6, 1, 11)
+
+
+def test_softmax_norm_and_gradients_match_torch() -> None:
+    z = torch.randn(8, 40, dtype=F64, requires_grad=True)
+    torch.testing.assert_close(R.softmax(z, 0), torch.softmax(z, 0), rtol=1e-15, atol=1e-16)
+    torch.testing.assert_close(R.norm(z, -1), z.norm(dim=-1), rtol=1e-15, atol=0)
+    (grad,) = torch.autograd.grad(R.norm(z, -1).sum(), z)
+    torch.testing.assert_close(grad, z / z.norm(dim=-1, keepdim=True), rtol=1e-13, atol=1e-15)
+    (grad,) = torch.autograd.grad(R.exp(z).sum(), z)
+    torch.testing.assert_close(grad, z.exp(), rtol=1e-15, atol=0)
+
+
+def test_solve_agrees_with_lapack_column_by_column() -> None:
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(50, 12, generator=g, dtype=F64)
+    a = x.T @ x + 0.1 * torch.eye(12, dtype=F64)
+    b = torch.randn(12, 3, generator=g, dtype=F64)
+    torch.testing.assert_close(L.solve_spd(a, b), torch.linalg.solve(a, b), rtol=1e-12, atol=1e-13)
+    assert torch.equal(L.solve_spd(a, b[:, :1]), L.solve_spd(a, b)[:, :1])
+
+
+_HASH = """
+import hashlib, numpy as np, torch
+from torchdmp import reproducible as R, reproducible_linalg as L
+rng = np.random.default_rng(5)
+x = torch.from_numpy(rng.standard_normal((300, 13)))
+b = torch.from_numpy(rng.standard_normal((13, 70)))
+parts = [R.matmul(x, b), R.exp(x * 20), R.sqrt(x.abs() * 1e3), R.softmax(x, 0), R.norm(x, 0),
+         R.fsum(x, 0), L.solve_spd(R.matmul(x.T, x), b)]
+print(hashlib.sha256(b"".join(p.numpy().tobytes() for p in parts)).hexdigest())
+"""
+
+
+@pytest.mark.parametrize(
+    "env",
+    [
+        {"MKL_CBWR": "COMPATIBLE", "OMP_NUM_THREADS": "1"},
+        {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "default"},
+        {"OPENBLAS_CORETYPE": "Sandybridge", "OMP_NUM_THREADS": "2"},
+    ],
+)
+def test_primitives_give_the_same_bits_under_other_cpu_settings(env: dict[str, str]) -> None:
+    def run(extra: dict[str, str]) -> str:
+        keys = ("MKL_CBWR", "ATEN_CPU_CAPABILITY", "OMP_NUM_THREADS", "OPENBLAS_CORETYPE")
+        base = {k: v for k, v in os.environ.items() if k not in keys}
+        out = subprocess.run(
+            [sys.executable, "-c", _HASH], env={**base, **extra}, capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr
+        return out.stdout.strip()
+
+    assert run(env) == run({})

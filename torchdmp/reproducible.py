@@ -1,0 +1,233 @@
+r"""Bit-reproducible arithmetic: the same bits on every CPU, thread count and batch.
+
+A roll-out of a policy must not depend on the batch it is evaluated in, nor on the machine.
+PyTorch's CPU kernels do not promise that:
+
+- matrix products (``@``, ``mm``, ``einsum``) go to MKL, whose blocking depends on the matrix
+  sizes (so on the batch) and whose code path depends on the CPU (``MKL_CBWR``);
+- ``exp``, ``log``, ``sin``, ``cos``, ``tanh`` and even ``sqrt`` of a tensor go to MKL's
+  vector math library, whose results differ in the last bit between its CPU code paths
+  (``sqrt`` is not correctly rounded there);
+- ``norm``, ``softmax``, ``atan2``, ``linspace``, ``add(alpha=…)`` and non-integer powers
+  change with ATen's own vector width (``ATEN_CPU_CAPABILITY``);
+- reductions over a strided dimension change with the tensor's layout, full reductions with
+  the thread count.
+
+Only the basic operations, +, −, ×, ÷ of two tensors, comparisons, ``round``, ``floor``,
+``where``, ``max``/``min``, negation and bit operations on integers, are exactly rounded
+element by element, whatever the CPU, vector width, thread count or batch (IEEE 754), and on
+a GPU too. Everything here is built from those alone:
+
+- :func:`fsum`, :func:`dot`: sums in a fixed pairwise order (element i with element
+  i + n/2, recursively), independent of the batch;
+- :func:`matmul`: a product whose every partial sum is exact (Ozaki's error-free splitting),
+  so that the BLAS kernel's order of summation cannot matter, then combined in a fixed
+  order;
+- :func:`exp`, :func:`sqrt`, :func:`norm`, :func:`softmax`: range reduction and a fixed
+  polynomial; Newton's iteration from a bit-level seed. Within 1 ulp of the correctly
+  rounded value (checked against ``math`` in the tests), and differentiable.
+
+Values up to 2⁹⁰⁰ in magnitude are supported by :func:`matmul`. Small linear algebra
+(products, Cholesky, solves, a symmetric eigensolver) built on these is in
+:mod:`torchdmp.reproducible_linalg`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["dot", "exp", "fsum", "matmul", "norm", "softmax", "split_rows", "sqrt"]
+
+_F64 = torch.float64
+
+
+def fsum(x: torch.Tensor, dim: int = -1, keepdim: bool = False) -> torch.Tensor:
+    """Σ over ``dim`` in a fixed pairwise order: x_i + x_{i+h}, h = ⌊n/2⌋, recursively.
+
+    The order depends only on the length n of ``dim``, so each sum is the same bits whatever
+    the other dimensions (the batch), the layout, the thread count or the CPU.
+    """
+    x = x.movedim(dim, -1)
+    n = x.shape[-1]
+    if n == 0:
+        out = x.new_zeros(x.shape[:-1])
+    else:
+        while n > 1:
+            half = n // 2
+            head = x[..., :half] + x[..., half : 2 * half]
+            x = torch.cat([head, x[..., 2 * half :]], -1) if n % 2 else head
+            n = x.shape[-1]
+        out = x[..., 0]
+    return out.unsqueeze(dim if dim >= 0 else dim + out.dim() + 1) if keepdim else out
+
+
+def dot(a: torch.Tensor, b: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Σ_i a_i b_i over ``dim`` (broadcasting), in :func:`fsum`'s fixed order."""
+    return fsum(a * b, dim)
+
+
+def norm(x: torch.Tensor, dim: int = -1, keepdim: bool = False) -> torch.Tensor:
+    """Euclidean norm over ``dim``: :func:`sqrt` of :func:`fsum` of squares."""
+    return sqrt(fsum(x * x, dim, keepdim))
+
+
+# ---------------------------------------------------------------- powers of two
+
+
+def _pow2(e: torch.Tensor, dtype: torch.dtype = _F64) -> torch.Tensor:
+    """2^e for integer tensors e in [−1022, 1023], exactly, from the bits of a float64."""
+    bits = (e.to(torch.int64) + 1023) << 52
+    return bits.view(_F64).to(dtype)
+
+
+# ---------------------------------------------------------------- exp
+
+_LN2_HI = 6.93147180369123816490e-01  # ln 2 rounded to 32 bits: k · _LN2_HI is exact
+_LN2_LO = 1.90821492927058770002e-10  # ln 2 − _LN2_HI
+_INV_LN2 = 1.44269504088896338700e00
+_EXP_TAYLOR = [1.0 / math.factorial(n) for n in range(14)]  # |r| ≤ ln2/2: error < 5e-18
+
+
+def exp(x: torch.Tensor) -> torch.Tensor:
+    """eˣ elementwise, the same bits on every CPU and GPU (within 1 ulp of the exact value).
+
+    eˣ = 2ᵏ eʳ with k = round(x / ln 2), r = x − k ln 2 (Cody–Waite, exact for |k| < 2¹¹),
+    eʳ by its Taylor polynomial of degree 13 in Horner form, and 2ᵏ applied in two exact
+    steps (so that results down to the subnormal range round once). Computed in float64,
+    returned in the dtype of ``x``.
+    """
+    dtype = x.dtype
+    z = x.to(_F64).clamp(-1.0e4, 1.0e4)  # beyond: 0 or inf (NaN passes through)
+    k = torch.round(z * _INV_LN2)
+    r = (z - k * _LN2_HI) - k * _LN2_LO
+    p = torch.full_like(r, _EXP_TAYLOR[-1])
+    for c in reversed(_EXP_TAYLOR[:-1]):
+        p = p * r + c
+    ki = torch.nan_to_num(k, nan=0.0).clamp(-1100.0, 1100.0).to(torch.int64)
+    k1 = torch.div(ki, 2, rounding_mode="floor")
+    out = p * _pow2(k1) * _pow2(ki - k1)
+    return out.to(dtype)
+
+
+# ---------------------------------------------------------------- sqrt
+
+_SQRT_ITERATIONS = 6
+_TINY = 2.0**-900
+
+
+def sqrt(x: torch.Tensor) -> torch.Tensor:
+    """√x elementwise, the same bits everywhere (within 1 ulp of the correctly rounded value).
+
+    Newton's iteration y ← (y + x/y)/2 from a seed read off the exponent bits (within 6 %),
+    a fixed number of times; tiny arguments are scaled by 2²⁰⁰ first. Zero, inf and NaN
+    pass through, negative numbers give NaN. Computed in float64, returned in the dtype of
+    ``x``.
+    """
+    dtype = x.dtype
+    z = x.to(_F64)
+    tiny = z < _TINY
+    zs = torch.where(tiny, z * 2.0**200, z)
+    safe = torch.where((zs > 0) & torch.isfinite(zs), zs, torch.ones_like(zs))
+    seed_bits = (safe.detach().view(torch.int64) >> 1) + (1023 << 51)
+    y = seed_bits.view(_F64)
+    for _ in range(_SQRT_ITERATIONS):
+        y = 0.5 * (y + safe / y)
+    y = torch.where(tiny, y * 2.0**-100, y)
+    special = (z == 0) | torch.isinf(z) | torch.isnan(z)
+    y = torch.where(special, z, y)
+    y = torch.where(z < 0, torch.full_like(z, math.nan), y)
+    return y.to(dtype)
+
+
+# ---------------------------------------------------------------- softmax
+
+
+def softmax(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """exp(x − max x) / Σ exp(x − max x) over ``dim``, with :func:`exp` and :func:`fsum`."""
+    e = exp(x - x.amax(dim, keepdim=True))
+    return e / fsum(e, dim, keepdim=True)
+
+
+# ---------------------------------------------------------------- matmul
+
+_SLICES = 3
+
+
+def _slice_bits(k: int) -> int:
+    """Bits per slice such that 3k products of two slices sum exactly in float64."""
+    return (53 - max(1, math.ceil(math.log2(3 * max(k, 1))))) // 2
+
+
+def _slices(x: torch.Tensor, dim: int, bits: int) -> list[torch.Tensor]:
+    """x = s₁ + s₂ + s₃ + (rest < 2^{E−3·bits}) where every s_i along ``dim`` is an integer
+    multiple of 2^{E − i·bits} of at most ``bits`` + 1 bits, E the exponent of max |x| along
+    ``dim`` (Rump's extraction: (x + σ) − σ rounds x to the grid of σ's last bit)."""
+    peak = x.detach().abs().amax(dim, keepdim=True).to(_F64)
+    biased = (peak.view(torch.int64) >> 52) & 0x7FF  # the exponent field of max |x|
+    exponent = biased - 1022  # max |x| < 2^E (also for 0 and subnormal numbers)
+    out = []
+    rest = x
+    for i in range(1, _SLICES + 1):
+        sigma = 1.5 * _pow2((exponent - i * bits + 52).clamp(-1022, 1023), x.dtype)
+        hi = (rest + sigma) - sigma
+        out.append(hi)
+        rest = rest - hi
+    return out
+
+
+def split_rows(a: torch.Tensor) -> torch.Tensor:
+    """The left operand of :func:`matmul`, split once: [A₃ A₂ A₁] (n, 3k) for ``a`` (n, k).
+
+    A_i are its row-wise slices (see :func:`matmul`); the column blocks [A₁], [A₂ A₁] and
+    [A₃ A₂ A₁] are the left operands of the three exact levels. Split a constant left
+    operand once and pass it to :func:`matmul` as ``a_split``.
+    """
+    if a.dim() != 2:
+        raise ValueError(f"a must be 2-D (n, k), got shape {tuple(a.shape)}")
+    if a.dtype != _F64:
+        raise ValueError(f"a must be float64, got {a.dtype}")
+    a1, a2, a3 = _slices(a, 1, _slice_bits(a.shape[1]))
+    return torch.cat([a3, a2, a1], 1)
+
+
+def matmul(
+    a: torch.Tensor | None, b: torch.Tensor, *, a_split: torch.Tensor | None = None
+) -> torch.Tensor:
+    """a @ b for a (n, k) and b (k, m), the same bits for any m, CPU, thread count or GPU.
+
+    Each row of ``a`` and each column of ``b`` is split into three slices on grids aligned
+    to its largest entry, narrow enough (≤ 23 bits for k ≤ 13) that every product of two
+    slices, and every sum of up to 3k of them, is exact in float64 (Ozaki et al. 2012):
+
+        level 2 = A₁B₁,  level 3 = A₂B₁ + A₁B₂,  level 4 = A₃B₁ + A₂B₂ + A₁B₃,
+
+    three products of the blocks of [A₃ A₂ A₁] with those of [B₁; B₂; B₃]. Being exact, they
+    are the same whatever order the BLAS kernel sums in, and they are added in a fixed order
+    (level 2 + level 3) + level 4; the dropped levels are below 2⁻⁶⁹ · k · max|a_row| ·
+    max|b_col|. For a float32 (or narrower) ``b`` level 4 (below 2⁻⁴⁶ of that) is dropped
+    too: the result is rounded to 24 bits anyway. Gradients flow to ``b`` (and to ``a``
+    where it is split here). Computed in float64 and returned in the dtype of ``b``.
+
+    Args:
+        a: (n, k) left operand, or None with ``a_split``.
+        b: (k, m) right operand; a column's result depends only on that column.
+        a_split: :func:`split_rows` of ``a``, for a constant left operand; several splits
+            of the same k stacked as (*stack, n, 3k) give (*stack, n, m).
+    """
+    dtype = b.dtype
+    if a_split is None:
+        if a is None:
+            raise ValueError("matmul needs a or a_split")
+        a_split = split_rows(a.to(_F64))
+    k = b.shape[0]
+    if a_split.shape[-1] != 3 * k:
+        raise ValueError(f"a_split (n, 3k) does not match b of shape {tuple(b.shape)}")
+    stack, rows = a_split.shape[:-2], a_split.shape[-2]
+    left = a_split.reshape(-1, 3 * k)  # (S·n, 3k) = [A₃ A₂ A₁]
+    right = torch.cat(_slices(b.to(_F64), 0, _slice_bits(k)), 0)  # (3k, m) = [B₁; B₂; B₃]
+    out = left[:, 2 * k :] @ right[:k] + left[:, k:] @ right[: 2 * k]  # levels 2 + 3
+    if torch.finfo(dtype).eps < 2.0**-40:  # a float64 result needs level 4 too
+        out = out + left @ right
+    return out.view(*stack, rows, b.shape[1]).to(dtype)
