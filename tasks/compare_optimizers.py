@@ -149,6 +149,50 @@ def differentiable_cost(name: str, task: Any, sequence: Any) -> Any:
     return total
 
 
+class ReproducibleAdam:
+    """Adam (Kingma & Ba 2015) with torch.optim.Adam's defaults, in exactly rounded operations.
+
+        m ← β₁ m + (1 − β₁) g,   v ← β₂ v + (1 − β₂) g²,
+        θ ← θ − lr · (m / (1 − β₁ᵗ)) / (√(v / (1 − β₂ᵗ)) + ε)
+
+    torch.optim.Adam's fused ``lerp``/``addcmul``/``sqrt`` kernels round differently with the
+    CPU's vector width and MKL's code path; these operations do not.
+    """
+
+    def __init__(
+        self, groups: list[dict], betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8
+    ) -> None:
+        import torch
+
+        self.groups, self.betas, self.eps, self.t = groups, betas, eps, 0
+        self.state = [
+            [(torch.zeros_like(p), torch.zeros_like(p)) for p in g["params"]] for g in groups
+        ]
+
+    def zero_grad(self) -> None:
+        for g in self.groups:
+            for p in g["params"]:
+                p.grad = None
+
+    def step(self) -> None:
+        import torch
+
+        from torchdmp import reproducible
+        from torchdmp.reproducible_linalg import ipow
+
+        b1, b2 = self.betas
+        self.t += 1
+        c1, c2 = 1.0 - ipow(b1, self.t), 1.0 - ipow(b2, self.t)
+        with torch.no_grad():
+            for g, state in zip(self.groups, self.state, strict=True):
+                for i, p in enumerate(g["params"]):
+                    m, v = state[i]
+                    m = b1 * m + (1.0 - b1) * p.grad
+                    v = b2 * v + (1.0 - b2) * (p.grad * p.grad)
+                    state[i] = (m, v)
+                    p.copy_(p - g["lr"] * (m / c1) / (reproducible.sqrt(v / c2) + self.eps))
+
+
 def adam_curve(name: str, task: Any, n_steps: int, lr: float = ADAM_LR) -> list[float]:
     """Adam on the noise-free cost: the cost after 0 … n_steps steps.
 
@@ -163,7 +207,7 @@ def adam_curve(name: str, task: Any, n_steps: int, lr: float = ADAM_LR) -> list[
         if sigma > 0:
             params = g["params"] if isinstance(g["params"], list) else [g["params"]]
             groups.append({"params": params, "lr": lr * sigma})
-    opt = torch.optim.Adam(groups)
+    opt = ReproducibleAdam(groups)
     curve = []
     for _ in range(n_steps + 1):
         opt.zero_grad()
@@ -445,12 +489,13 @@ def _run(args: argparse.Namespace, out: Path, tasks: dict, plan: list, found: li
         summary.update({"n_rollouts": c.n_rollouts, "n_updates": c.n_updates})
         results["tasks"][name] = summary
         write_figure(out / f"{name}.png", name, summary)
-    results["wall_time_s"] = time.perf_counter() - start
-    atomic_write_json(out / "results.json", results)
+    atomic_write_json(out / "results.json", results)  # the same bytes on every machine
+    elapsed = time.perf_counter() - start
+    atomic_write_json(out / "timing.json", {"total_seconds": elapsed})
     print_table(results)
     print(
-        f"\nwrote {out}/results.json and {', '.join(f'{n}.png' for n in tasks)} in "
-        f"{results['wall_time_s']:.1f} s"
+        f"\nwrote {out}/results.json, timing.json and "
+        f"{', '.join(f'{n}.png' for n in tasks)} in {elapsed:.1f} s"
     )
     if not args.no_tensorboard:
         print(f"TensorBoard: tensorboard --logdir {out / 'tensorboard'}")

@@ -76,6 +76,18 @@ def test_matmul_of_float32_operands_rounds_once_and_passes_gradients() -> None:
     torch.testing.assert_close(b.grad, a.sum(0)[:, None].float().expand(9, 4))
 
 
+def test_matmul_derivatives_are_the_exact_products_of_the_transpose_and_the_tangent() -> None:
+    g = torch.Generator().manual_seed(6)
+    a = torch.randn(50, 7, generator=g, dtype=F64)
+    b = torch.randn(7, 3, generator=g, dtype=F64, requires_grad=True)
+    up = torch.randn(50, 3, generator=g, dtype=F64)
+    (grad,) = torch.autograd.grad(R.matmul(a, b), b, up)
+    assert torch.equal(grad, R.matmul(a.T, up))
+    _, tangent = torch.func.jvp(lambda v: R.matmul(a, v), (b.detach(),), (up[:7],))
+    assert torch.equal(tangent, R.matmul(a, up[:7]))
+    assert torch.autograd.gradcheck(lambda v: R.matmul(a, v), (b,))
+
+
 def test_fsum_order_is_fixed_and_pairwise() -> None:
     # (1e16 + 1) + (-1e16 + 1) in the pairwise order x0 + x2, x1 + x3
     x = torch.tensor([1e16, 1.0, -1e16, 1.0], dtype=F64)
@@ -114,7 +126,11 @@ x = torch.from_numpy(rng.standard_normal((300, 13)))
 b = torch.from_numpy(rng.standard_normal((13, 70)))
 parts = [R.matmul(x, b), R.exp(x * 20), R.sqrt(x.abs() * 1e3), R.softmax(x, 0), R.norm(x, 0),
          R.fsum(x, 0), L.solve_spd(R.matmul(x.T, x), b)]
-print(hashlib.sha256(b"".join(p.numpy().tobytes() for p in parts)).hexdigest())
+bb = b.clone().requires_grad_()
+(grad,) = torch.autograd.grad(R.fsum(R.fsum(R.matmul(x, bb) ** 2, 0), 0), bb)
+_, tangent = torch.func.jvp(lambda v: R.matmul(x, v), (b,), (b * 0.5 + 1.0,))
+parts += [grad, tangent]
+print(hashlib.sha256(b"".join(p.detach().numpy().tobytes() for p in parts)).hexdigest())
 """
 
 

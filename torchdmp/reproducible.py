@@ -220,14 +220,57 @@ def matmul(
     if a_split is None:
         if a is None:
             raise ValueError("matmul needs a or a_split")
-        a_split = split_rows(a.to(_F64))
+        if a.requires_grad:  # differentiable in a as well: the plain composition
+            a_split = split_rows(a.to(_F64))
+            return _levels(a_split.reshape(-1, a_split.shape[-1]), b, True).to(dtype)
+        a_split = split_rows(a.detach().to(_F64))
     k = b.shape[0]
     if a_split.shape[-1] != 3 * k:
         raise ValueError(f"a_split (n, 3k) does not match b of shape {tuple(b.shape)}")
     stack, rows = a_split.shape[:-2], a_split.shape[-2]
     left = a_split.reshape(-1, 3 * k)  # (S·n, 3k) = [A₃ A₂ A₁]
+    level4 = torch.finfo(dtype).eps < 2.0**-40  # a float64 result needs level 4
+    if torch.compiler.is_compiling():  # the same values; derivatives by ordinary products
+        out = _levels(left, b, level4)
+    else:
+        out = _ExactProduct.apply(b.to(_F64), left, level4)  # (S·n, m)
+    return out.view(*stack, rows, b.shape[1]).to(dtype)
+
+
+def _levels(left: torch.Tensor, b: torch.Tensor, level4: bool) -> torch.Tensor:
+    """Σ of the exact levels 2, 3 (and 4) of [A₃ A₂ A₁] (n, 3k) with b (k, m), float64."""
+    k = b.shape[0]
     right = torch.cat(_slices(b.to(_F64), 0, _slice_bits(k)), 0)  # (3k, m) = [B₁; B₂; B₃]
     out = left[:, 2 * k :] @ right[:k] + left[:, k:] @ right[: 2 * k]  # levels 2 + 3
-    if torch.finfo(dtype).eps < 2.0**-40:  # a float64 result needs level 4 too
-        out = out + left @ right
-    return out.view(*stack, rows, b.shape[1]).to(dtype)
+    return out + left @ right if level4 else out
+
+
+class _ExactProduct(torch.autograd.Function):
+    """:func:`matmul` for a constant left operand, whose derivatives are reproducible too:
+    the product is linear in b, so the tangent is the same product of the tangent, and the
+    gradient Aᵀ ḡ is another exact product (with A = A₃ + A₂ + A₁ split by columns)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(b: torch.Tensor, left: torch.Tensor, level4: bool) -> torch.Tensor:  # type: ignore[override]
+        return _levels(left, b, level4)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:  # type: ignore[no-untyped-def, override]
+        _, left, level4 = inputs
+        ctx.save_for_backward(left)
+        ctx.save_for_forward(left)
+        ctx.level4 = level4
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[no-untyped-def, override]
+        (left,) = ctx.saved_tensors
+        k = left.shape[1] // 3
+        a = (left[:, :k] + left[:, k : 2 * k]) + left[:, 2 * k :]  # (n, k)
+        return _levels(split_rows(a.T.contiguous()), grad.to(_F64), True), None, None
+
+    @staticmethod
+    def jvp(ctx, b_dot: torch.Tensor, left_dot, level4_dot):  # type: ignore[no-untyped-def, override]
+        (left,) = ctx.saved_tensors
+        return _levels(left, b_dot, ctx.level4)
