@@ -4,6 +4,8 @@ For a 7-D DMP with 10 basis functions and 300 steps (1 s at 300 Hz), float32, in
 
 * **torchdmp**: roll-outs per second of one batched ``DMP.forward`` call (exact closed form,
   bit-reproducible: the same bits for a policy in any batch and on any CPU);
+* **loop of calls**: roll-outs per second of one unbatched ``DMP.forward`` call per roll-out,
+  the way a user without batching would roll out K policies;
 * **BLAS product**: the same four outputs by one plain BLAS product of the DMP's output maps,
   whose rounding depends on the batch size and the CPU; torchdmp's ratio to it is the price
   of reproducibility;
@@ -140,6 +142,7 @@ def rollout_rates(k: int) -> dict[str, float]:
         rates = {
             "torchdmp": k / best_time(lambda: dmp(theta=theta)),
             "blas": k / best_time(lambda: blas_rollout(dmp, theta)),
+            "call_loop": 1.0 / best_time(lambda: dmp(theta=theta[0])),
             "naive_loop": k / best_time(lambda: naive_loop(dmp, theta), repeats=3),
             "copy_floor": k / best_time(copy_floor),
             "allocating_floor": k / best_time(lambda: [src.clone() for _ in range(4)]),
@@ -229,6 +232,7 @@ def measure(batches: list[int], mp_rate: float | None) -> dict:
         r["pi2_update_ms"] = pi2_update_ms(k)
         r["vs_naive"] = r["torchdmp"] / r["naive_loop"]
         r["blas_vs_torchdmp"] = r["blas"] / r["torchdmp"]
+        r["vs_call_loop"] = r["torchdmp"] / r["call_loop"]
         r["floor_share"] = r["torchdmp"] / r["copy_floor"]
         r["allocating_floor_share"] = r["torchdmp"] / r["allocating_floor"]
         r["vs_movement_primitives"] = None if mp_rate is None else r["torchdmp"] / mp_rate
@@ -273,7 +277,7 @@ def print_table(title: str, result: dict, mp_rate: float | None) -> None:
     header = (
         f"{'K':>6} | {'torchdmp /s':>12} | {'naive loop /s':>13} | {'copy floor /s':>13} | "
         f"{'alloc. floor /s':>15} | {'BLAS /s':>10} | {'vs naive':>8} | {'of floor':>8} | "
-        f"{'of alloc.':>9} | {'BLAS ÷':>6} | {'vs m_p':>8} | {'PI² ms':>7}"
+        f"{'of alloc.':>9} | {'BLAS ÷':>6} | {'vs calls':>8} | {'vs m_p':>8} | {'PI² ms':>7}"
     )
     print(header)
     print("-" * len(header))
@@ -283,7 +287,8 @@ def print_table(title: str, result: dict, mp_rate: float | None) -> None:
             f"{r['K']:>6} | {r['torchdmp']:>12,.0f} | {r['naive_loop']:>13,.0f} | "
             f"{r['copy_floor']:>13,.0f} | {r['allocating_floor']:>15,.0f} | {r['blas']:>10,.0f} | "
             f"{r['vs_naive']:>7.1f}x | {r['floor_share']:>8.0%} | "
-            f"{r['allocating_floor_share']:>9.0%} | {r['blas_vs_torchdmp']:>5.1f}x | {mp:>8} | "
+            f"{r['allocating_floor_share']:>9.0%} | {r['blas_vs_torchdmp']:>5.1f}x | "
+            f"{r['vs_call_loop']:>7.1f}x | {mp:>8} | "
             f"{r['pi2_update_ms']:>7.2f}"
         )
     for line in verdicts(result):

@@ -65,15 +65,26 @@ def test_matmul_is_exact_to_one_rounding_and_each_column_is_independent_of_the_r
     torch.testing.assert_close(c, a @ b, rtol=1e-13, atol=1e-12)  # BLAS rounds too
 
 
-def test_matmul_of_float32_operands_rounds_once_and_passes_gradients() -> None:
+def test_float32_results_take_one_exact_product_within_a_float32_rounding() -> None:
     g = torch.Generator().manual_seed(3)
-    a = torch.randn(30, 9, generator=g, dtype=F64)
-    b = torch.randn(9, 4, generator=g).requires_grad_()
-    c = R.matmul(a, b)
+    a = torch.randn(300, 13, generator=g, dtype=F64)
+    b = torch.randn(13, 40, generator=g).requires_grad_()
+    split = R.split_rows(a, torch.float32)
+    assert split.shape == (300, 26)  # the narrow scheme: [A₁ A₂]
+    c = R.matmul(None, b, a_split=split)
     assert c.dtype == torch.float32
-    torch.testing.assert_close(c, (a @ b.detach().double()).float(), rtol=0, atol=0)
-    c.sum().backward()
-    torch.testing.assert_close(b.grad, a.sum(0)[:, None].float().expand(9, 4))
+    exact = (a @ b.detach().double()).float()  # within one float32 rounding of the truth
+    ulp = torch.finfo(torch.float32).eps * exact.abs()
+    scale = a.abs().amax(1, keepdim=True) * b.detach().double().abs().amax(0, keepdim=True)
+    bound = ulp + 2.0**-30 * 13 * scale  # the scheme's bound, plus the two roundings
+    assert bool(((c - exact).abs() <= bound).all())
+    assert float((c - exact).abs().max()) < 1e-6
+    for m in (1, 3, 17):
+        assert torch.equal(R.matmul(None, b[:, :m], a_split=split), c[:, :m])
+    with pytest.raises(ValueError, match="is not split_rows"):
+        R.matmul(None, b.double(), a_split=split)  # a float32 split cannot serve float64
+    (grad,) = torch.autograd.grad(c.sum(), b)
+    torch.testing.assert_close(grad, a.sum(0)[:, None].float().expand(13, 40))
 
 
 def test_matmul_derivatives_are_the_exact_products_of_the_transpose_and_the_tangent() -> None:

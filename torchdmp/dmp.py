@@ -281,7 +281,10 @@ class DMP(nn.Module):
         try:
             masters = self._constants(centres, widths)
             for name, value in masters.items():
-                self.register_buffer(name, self._derived(name, value, **factory), persistent=False)
+                self.register_buffer(name, _rounded(value, **factory), persistent=False)
+            self._masters = masters
+            for name, value in self._splits(**factory).items():
+                self.register_buffer(name, value, persistent=False)
         except RuntimeError as err:
             if not _checks.is_allocation_failure(err):
                 raise
@@ -291,7 +294,6 @@ class DMP(nn.Module):
                 f"dt = {self.dt:.4g} s; about {_checks.format_bytes(self._construction_bytes())} "
                 "needed): use a larger dt"
             ) from err
-        self._masters = masters
         self._times = self.time.tolist()  # the sample times as the coupling term sees them
         # per output: max_t Σ_j<B |M_o[t, j]|, then max_t |M_o[t, j]| for x₀, g and ẋ₀
         outputs = masters["_outputs"].abs()  # (4, T, B + 3)
@@ -361,19 +363,22 @@ class DMP(nn.Module):
             "_free": free,
             "_forced_basis": forced,
             "_outputs": outputs,  # (4, T, B + 3)
-            # the same, split for the reproducible products (float64, kept so in every dtype)
-            "_basis_split": reproducible.split_rows(basis),  # (T, 3B)
-            "_forced_split": torch.stack([reproducible.split_rows(r) for r in forced]),
-            "_outputs_split": torch.stack([reproducible.split_rows(o) for o in outputs]),
         }
 
-    @staticmethod
-    def _derived(name: str, master: torch.Tensor, dtype: torch.dtype, device) -> torch.Tensor:  # type: ignore[no-untyped-def]
-        """The buffer of a float64 master: rounded to ``dtype``, except the splits of the
-        reproducible products, which stay float64 (:func:`~torchdmp.reproducible.matmul`)."""
-        if name.endswith("_split"):
-            return master.to(device=device)
-        return _rounded(master, dtype, device)
+    def _splits(self, dtype: torch.dtype, device: torch.device | None) -> dict[str, torch.Tensor]:
+        """The constant left operands of the roll-out's products, split once for
+        :func:`~torchdmp.reproducible.matmul` with results of ``dtype`` (float64 tensors)."""
+        m = self._masters
+
+        def split(matrices: torch.Tensor) -> torch.Tensor:
+            return torch.stack([reproducible.split_rows(x, dtype) for x in matrices])
+
+        out = {
+            "_basis_split": split(m["basis"][None])[0],  # (T, 3B or 2B)
+            "_forced_split": split(m["_forced_basis"]),  # (2, T, 3B or 2B)
+            "_outputs_split": split(m["_outputs"]),  # (4, T, 3(B + 3) or 2(B + 3))
+        }
+        return {name: value.to(device=device) for name, value in out.items()}
 
     def _output_matrices(
         self, free: torch.Tensor, forced: torch.Tensor, basis: torch.Tensor
@@ -410,11 +415,12 @@ class DMP(nn.Module):
         for name, dtype in before.items():
             buffer = self._buffers[name]
             if buffer is not None and buffer.dtype != dtype:
-                self._buffers[name] = self._derived(
-                    name, masters[name], buffer.dtype, buffer.device
-                )
+                self._buffers[name] = _rounded(masters[name], buffer.dtype, buffer.device)
         if "time" in before:
-            self._times = self._buffers["time"].tolist()
+            time = self._buffers["time"]
+            self._times = time.tolist()
+            # the splits stay float64, made for the (new) dtype of the results
+            self._buffers.update(self._splits(time.dtype, time.device))
         return out
 
     def _normalised_basis(

@@ -160,36 +160,62 @@ def _slice_bits(k: int) -> int:
     return (53 - max(1, math.ceil(math.log2(3 * max(k, 1))))) // 2
 
 
+def _narrow_bits(k: int) -> int:
+    """Bits s such that k (2³ˢ + 2²ˢ) ≤ 2⁵³: the narrow scheme's sum is exact."""
+    return (52 - max(1, math.ceil(math.log2(max(k, 1))))) // 3
+
+
+def _exponent(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """E with max |x| < 2^E along ``dim`` (kept), from the exponent bits (also for 0)."""
+    peak = x.detach().abs().amax(dim, keepdim=True).to(_F64)
+    return ((peak.view(torch.int64) >> 52) & 0x7FF) - 1022
+
+
+def _rounded_to(x: torch.Tensor, exponent: torch.Tensor, bits: int) -> torch.Tensor:
+    """x rounded to the grid 2^{E − bits} (Rump's extraction: (x + σ) − σ rounds x to the
+    grid of σ's last bit), exact for |x| < 2^E."""
+    sigma = 1.5 * _pow2((exponent - bits + 52).clamp(-1022, 1023), x.dtype)
+    return (x + sigma) - sigma
+
+
 def _slices(x: torch.Tensor, dim: int, bits: int) -> list[torch.Tensor]:
     """x = s₁ + s₂ + s₃ + (rest < 2^{E−3·bits}) where every s_i along ``dim`` is an integer
-    multiple of 2^{E − i·bits} of at most ``bits`` + 1 bits, E the exponent of max |x| along
-    ``dim`` (Rump's extraction: (x + σ) − σ rounds x to the grid of σ's last bit)."""
-    peak = x.detach().abs().amax(dim, keepdim=True).to(_F64)
-    biased = (peak.view(torch.int64) >> 52) & 0x7FF  # the exponent field of max |x|
-    exponent = biased - 1022  # max |x| < 2^E (also for 0 and subnormal numbers)
+    multiple of 2^{E − i·bits} of at most ``bits`` + 1 bits, E the exponent of max |x|."""
+    exponent = _exponent(x, dim)
     out = []
     rest = x
     for i in range(1, _SLICES + 1):
-        sigma = 1.5 * _pow2((exponent - i * bits + 52).clamp(-1022, 1023), x.dtype)
-        hi = (rest + sigma) - sigma
+        hi = _rounded_to(rest, exponent - (i - 1) * bits, bits)
         out.append(hi)
         rest = rest - hi
     return out
 
 
-def split_rows(a: torch.Tensor) -> torch.Tensor:
-    """The left operand of :func:`matmul`, split once: [A₃ A₂ A₁] (n, 3k) for ``a`` (n, k).
+def split_rows(a: torch.Tensor, dtype: torch.dtype = _F64) -> torch.Tensor:
+    """The left operand of :func:`matmul`, split once, for results of ``dtype``.
 
-    A_i are its row-wise slices (see :func:`matmul`); the column blocks [A₁], [A₂ A₁] and
-    [A₃ A₂ A₁] are the left operands of the three exact levels. Split a constant left
-    operand once and pass it to :func:`matmul` as ``a_split``.
+    For float64 results: [A₃ A₂ A₁] (n, 3k), A_i the row-wise slices of :func:`matmul`'s
+    three-level scheme. For narrower results (float32, …): [A₁ A₂] (n, 2k) of the narrow
+    scheme. Split a constant left operand once and pass it to :func:`matmul` as ``a_split``.
     """
     if a.dim() != 2:
         raise ValueError(f"a must be 2-D (n, k), got shape {tuple(a.shape)}")
     if a.dtype != _F64:
         raise ValueError(f"a must be float64, got {a.dtype}")
-    a1, a2, a3 = _slices(a, 1, _slice_bits(a.shape[1]))
-    return torch.cat([a3, a2, a1], 1)
+    k = a.shape[1]
+    if _wide(dtype):
+        a1, a2, a3 = _slices(a, 1, _slice_bits(k))
+        return torch.cat([a3, a2, a1], 1)
+    bits = _narrow_bits(k)
+    exponent = _exponent(a, 1)
+    a1 = _rounded_to(a, exponent, bits)
+    a2 = _rounded_to(a - a1, exponent - bits, bits)
+    return torch.cat([a1, a2], 1)
+
+
+def _wide(dtype: torch.dtype) -> bool:
+    """Whether results of ``dtype`` need the three-level (float64-accurate) scheme."""
+    return torch.finfo(dtype).eps < 2.0**-40
 
 
 def matmul(
@@ -197,80 +223,99 @@ def matmul(
 ) -> torch.Tensor:
     """a @ b for a (n, k) and b (k, m), the same bits for any m, CPU, thread count or GPU.
 
-    Each row of ``a`` and each column of ``b`` is split into three slices on grids aligned
-    to its largest entry, narrow enough (≤ 23 bits for k ≤ 13) that every product of two
-    slices, and every sum of up to 3k of them, is exact in float64 (Ozaki et al. 2012):
+    Each row of ``a`` and each column of ``b`` is cut into slices on grids aligned to its
+    largest entry, narrow enough that every product of two slices and every sum of them
+    that a BLAS product forms is exact in float64 (Ozaki et al. 2012). Exact sums are the
+    same whatever order the BLAS kernel sums in; the partial products are then added in a
+    fixed order. For float64 results, three slices of s ≤ 23 bits (k ≤ 13):
 
         level 2 = A₁B₁,  level 3 = A₂B₁ + A₁B₂,  level 4 = A₃B₁ + A₂B₂ + A₁B₃,
 
-    three products of the blocks of [A₃ A₂ A₁] with those of [B₁; B₂; B₃]. Being exact, they
-    are the same whatever order the BLAS kernel sums in, and they are added in a fixed order
+    three products of the blocks of [A₃ A₂ A₁] with those of [B₁; B₂; B₃], added as
     (level 2 + level 3) + level 4; the dropped levels are below 2⁻⁶⁹ · k · max|a_row| ·
-    max|b_col|. For a float32 (or narrower) ``b`` level 4 (below 2⁻⁴⁶ of that) is dropped
-    too: the result is rounded to 24 bits anyway. Gradients flow to ``b`` (and to ``a``
-    where it is split here). Computed in float64 and returned in the dtype of ``b``.
+    max|b_col|. For float32 (or narrower) results one product suffices: with s ≤ 16 bits,
+    A₁ = a on the grid 2^{E−s}, A₂ = a − A₁ on 2^{E−2s}, and b on the grids 2^{F−2s} and
+    2^{F−s}, the sum [A₁ A₂] @ [b₂ₛ; bₛ] is exact and within 2⁻³⁰ · k · max|a_row| ·
+    max|b_col| of a b, far below float32's rounding. Derivatives are exact products too
+    (:class:`_ExactProduct`). Computed in float64 and returned in the dtype of ``b``.
 
     Args:
         a: (n, k) left operand, or None with ``a_split``.
         b: (k, m) right operand; a column's result depends only on that column.
-        a_split: :func:`split_rows` of ``a``, for a constant left operand; several splits
-            of the same k stacked as (*stack, n, 3k) give (*stack, n, m).
+        a_split: :func:`split_rows` of ``a`` for ``b``'s dtype, for a constant left
+            operand; several splits of the same k stacked as (*stack, n, 3k or 2k) give
+            (*stack, n, m).
     """
     dtype = b.dtype
     if a_split is None:
         if a is None:
             raise ValueError("matmul needs a or a_split")
         if a.requires_grad:  # differentiable in a as well: the plain composition
-            a_split = split_rows(a.to(_F64))
-            return _levels(a_split.reshape(-1, a_split.shape[-1]), b, True).to(dtype)
-        a_split = split_rows(a.detach().to(_F64))
+            split = split_rows(a.to(_F64), dtype)
+            return _levels(split, b).to(dtype)
+        a_split = split_rows(a.detach().to(_F64), dtype)
     k = b.shape[0]
-    if a_split.shape[-1] != 3 * k:
-        raise ValueError(f"a_split (n, 3k) does not match b of shape {tuple(b.shape)}")
+    width = a_split.shape[-1]
+    if width not in (2 * k, 3 * k) or (width == 2 * k and _wide(dtype)):
+        kind = "float64" if _wide(dtype) else "float32"
+        raise ValueError(
+            f"a_split (n, {width}) is not split_rows(a, {kind}) for b of shape "
+            f"{tuple(b.shape)} and dtype {dtype}"
+        )
     stack, rows = a_split.shape[:-2], a_split.shape[-2]
-    left = a_split.reshape(-1, 3 * k)  # (S·n, 3k) = [A₃ A₂ A₁]
-    level4 = torch.finfo(dtype).eps < 2.0**-40  # a float64 result needs level 4
+    left = a_split.reshape(-1, width)
     if torch.compiler.is_compiling():  # the same values; derivatives by ordinary products
-        out = _levels(left, b, level4)
+        out = _levels(left, b)
     else:
-        out = _ExactProduct.apply(b.to(_F64), left, level4)  # (S·n, m)
+        out = _ExactProduct.apply(b.to(_F64), left)  # (S·n, m)
     return out.view(*stack, rows, b.shape[1]).to(dtype)
 
 
-def _levels(left: torch.Tensor, b: torch.Tensor, level4: bool) -> torch.Tensor:
-    """Σ of the exact levels 2, 3 (and 4) of [A₃ A₂ A₁] (n, 3k) with b (k, m), float64."""
+def _levels(left: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The exact product of a split left operand (n, 3k or 2k) with b (k, m), float64."""
     k = b.shape[0]
-    right = torch.cat(_slices(b.to(_F64), 0, _slice_bits(k)), 0)  # (3k, m) = [B₁; B₂; B₃]
+    b = b.to(_F64)
+    if left.shape[1] == 2 * k:  # narrow: [A₁ A₂] @ [b₂ₛ; bₛ]
+        bits = _narrow_bits(k)
+        exponent = _exponent(b, 0)
+        right = torch.cat([_rounded_to(b, exponent, 2 * bits), _rounded_to(b, exponent, bits)])
+        return left @ right
+    right = torch.cat(_slices(b, 0, _slice_bits(k)), 0)  # (3k, m) = [B₁; B₂; B₃]
     out = left[:, 2 * k :] @ right[:k] + left[:, k:] @ right[: 2 * k]  # levels 2 + 3
-    return out + left @ right if level4 else out
+    return out + left @ right
 
 
 class _ExactProduct(torch.autograd.Function):
     """:func:`matmul` for a constant left operand, whose derivatives are reproducible too:
     the product is linear in b, so the tangent is the same product of the tangent, and the
-    gradient Aᵀ ḡ is another exact product (with A = A₃ + A₂ + A₁ split by columns)."""
+    gradient Aᵀ ḡ is another exact product (A the sum of the left operand's slices)."""
 
     generate_vmap_rule = True
 
     @staticmethod
-    def forward(b: torch.Tensor, left: torch.Tensor, level4: bool) -> torch.Tensor:  # type: ignore[override]
-        return _levels(left, b, level4)
+    def forward(b: torch.Tensor, left: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        return _levels(left, b)
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:  # type: ignore[no-untyped-def, override]
-        _, left, level4 = inputs
+        b, left = inputs
         ctx.save_for_backward(left)
         ctx.save_for_forward(left)
-        ctx.level4 = level4
+        ctx.k = b.shape[0]
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):  # type: ignore[no-untyped-def, override]
         (left,) = ctx.saved_tensors
-        k = left.shape[1] // 3
-        a = (left[:, :k] + left[:, k : 2 * k]) + left[:, 2 * k :]  # (n, k)
-        return _levels(split_rows(a.T.contiguous()), grad.to(_F64), True), None, None
+        k = ctx.k
+        wide = left.shape[1] == 3 * k
+        if wide:
+            a = (left[:, :k] + left[:, k : 2 * k]) + left[:, 2 * k :]  # (n, k)
+        else:
+            a = left[:, :k] + left[:, k:]
+        kind = _F64 if wide else torch.float32
+        return _levels(split_rows(a.T.contiguous(), kind), grad.to(_F64)), None
 
     @staticmethod
-    def jvp(ctx, b_dot: torch.Tensor, left_dot, level4_dot):  # type: ignore[no-untyped-def, override]
+    def jvp(ctx, b_dot: torch.Tensor, left_dot):  # type: ignore[no-untyped-def, override]
         (left,) = ctx.saved_tensors
-        return _levels(left, b_dot, ctx.level4)
+        return _levels(left, b_dot)
