@@ -557,8 +557,11 @@ class DMP(nn.Module):
 
         All four are linear in a = [κ·amp·θ, x₀, g, ẋ₀] (see :meth:`_output_matrices`): one
         (T, B + 3) @ (B + 3, N·D) product per output, N the number of roll-outs, written
-        time-major. The outputs are (*batch, T, D) views of that (T, *batch, D) storage (not
-        contiguous for a batch: call ``.contiguous()`` where a contiguous tensor is needed).
+        time-major. The products are :func:`~torchdmp.reproducible.matmul`'s exact ones, with
+        the output maps split once (``_outputs_split``): a member's roll-out is the same bits
+        in any batch and on any CPU. The outputs are (*batch, T, D) views of that
+        (T, *batch, D) storage (not contiguous for a batch: call ``.contiguous()`` where a
+        contiguous tensor is needed).
         """
         d, b = self.n_dims, self.n_basis
         amp = self._amplitude(goal, start)
