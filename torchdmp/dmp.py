@@ -281,7 +281,8 @@ class DMP(nn.Module):
         try:
             masters = self._constants(centres, widths)
             for name, value in masters.items():
-                self.register_buffer(name, _rounded(value, **factory), persistent=False)
+                if name != "_outputs":  # read only through its split (below)
+                    self.register_buffer(name, _rounded(value, **factory), persistent=False)
             self._masters = masters
             for name, value in self._splits(**factory).items():
                 self.register_buffer(name, value, persistent=False)
