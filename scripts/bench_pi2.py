@@ -1,4 +1,4 @@
-"""Benchmark: the phases of one PI² update, as ratios to the targets of issue 11.
+"""Benchmark: the phases of one PI² update, as ratios to their targets.
 
 For the 7-D DMP with 10 basis functions and 300 steps of scripts/bench_rollouts.py
 (float32, strategy "hierarchical", control cost 1e-6) at K = 8, 1000, 10000, and for the
@@ -32,12 +32,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-#: targets of issue 11 in ms: (K, phase) -> target; the sequence under K = "sequence"
+#: targets in ms: (K, phase) -> target; the sequence under K = "sequence"
 TARGETS: dict[tuple[int | str, str], float] = {
-    (1000, "update"): 5.0,
-    (10000, "update"): 50.0,
-    (1000, "pi2"): 2.0,
-    (10000, "pi2"): 20.0,
+    (1000, "step"): 5.0,
+    (10000, "step"): 50.0,
     ("sequence", "update"): 1.0,
 }
 

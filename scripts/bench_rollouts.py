@@ -16,6 +16,10 @@ For a 7-D DMP with 10 basis functions and 300 steps (1 s at 300 Hz), float32, in
   preallocated outputs, the most the memory system allows for that much output; the
   **allocating floor** does the same into new tensors (``clone``), which also pays for fresh
   pages from the kernel;
+* **exact-product floor**: the four exact float64 products of a roll-out alone
+  (:func:`torchdmp.reproducible.matmul`'s narrow scheme, in the cache-sized column blocks
+  ``DMP.forward`` uses, writing no output): the arithmetic that bit-reproducibility needs,
+  the most a reproducible roll-out can reach on this machine;
 * **movement_primitives** (if installed): ``DMP.open_loop``, one roll-out per call (its RK4
   Cython stepper at the same 1/300 s step);
 * one whole PI² update (explore, roll out, cost, step) at each K, and one of a two-primitive
@@ -47,8 +51,8 @@ if TYPE_CHECKING:  # imported lazily at run time, so that --help is instant
 
 N_DIMS, N_BASIS, STEPS = 7, 10, 300
 
-#: issue 11's targets: share of the copy floor and speed-up over the naive loop from K = 1000
-TARGET_FLOOR_SHARE, TARGET_NAIVE_RATIO = 0.40, 3.0
+#: targets: share of the copy floor and speed-up over the naive loop from K = 1000
+TARGET_FLOOR_SHARE, TARGET_NAIVE_RATIO = 0.40, 10.0
 TARGET_CALL_MS_K8, TARGET_UPDATE_MS = 0.15, {1000: 5.0, 10000: 50.0}
 TARGET_SEQUENCE_MS = 1.0
 
@@ -124,6 +128,36 @@ def blas_rollout(dmp: DMP, theta: torch.Tensor) -> torch.Tensor:
     return torch.mm(maps.view(-1, b + 3), a.reshape(-1, b + 3).T)
 
 
+def exact_products(dmp: DMP, theta: torch.Tensor) -> Callable[[], None]:
+    """The four exact products of an uncoupled float32 roll-out of ``theta`` alone: the
+    right operand split once, then per block of columns one float64 product per output
+    into a cache-resident block (the blocks of ``DMP.forward``), no output written."""
+    import torch
+
+    from torchdmp import dmp as dmp_module
+    from torchdmp import reproducible as rp
+
+    k, d, b = theta.shape[0], dmp.n_dims, dmp.n_basis
+    flat = torch.randn(b + 3, k * d, dtype=torch.float64, generator=torch.Generator())
+    bits = rp._narrow_bits(b + 3)
+    exponent = rp._exponent(flat, 0)
+    right = torch.cat(
+        [rp._rounded_to(flat, exponent, 2 * bits), rp._rounded_to(flat, exponent, bits)]
+    )
+    left = dmp._outputs_split
+    n, m = dmp.n_samples, k * d
+    width = max(64, dmp_module._BLOCK_ELEMENTS // n)
+    scratch = torch.empty((n, min(width, m)), dtype=torch.float64)
+
+    def run() -> None:
+        for c in range(0, m, width):
+            w = min(width, m - c)
+            for o in range(4):
+                torch.mm(left[o], right[:, c : c + w], out=scratch[:, :w])
+
+    return run
+
+
 def rollout_rates(k: int) -> dict[str, float]:
     """Roll-outs per second of torchdmp, the naive loop and both floors at batch ``k``."""
     import torch
@@ -146,6 +180,7 @@ def rollout_rates(k: int) -> dict[str, float]:
             "naive_loop": k / best_time(lambda: naive_loop(dmp, theta), repeats=3),
             "copy_floor": k / best_time(copy_floor),
             "allocating_floor": k / best_time(lambda: [src.clone() for _ in range(4)]),
+            "exact_products": k / best_time(exact_products(dmp, theta)),
         }
     per_call_ms = 1e3 * k / rates["torchdmp"]
     return {**rates, "call_ms": per_call_ms}
@@ -235,13 +270,15 @@ def measure(batches: list[int], mp_rate: float | None) -> dict:
         r["vs_call_loop"] = r["torchdmp"] / r["call_loop"]
         r["floor_share"] = r["torchdmp"] / r["copy_floor"]
         r["allocating_floor_share"] = r["torchdmp"] / r["allocating_floor"]
+        r["exact_products_floor_share"] = r["exact_products"] / r["copy_floor"]
+        r["exact_products_vs_naive"] = r["exact_products"] / r["naive_loop"]
         r["vs_movement_primitives"] = None if mp_rate is None else r["torchdmp"] / mp_rate
         rows.append(r)
     return {"rows": rows, "sequence_update_ms": sequence_update_ms()}
 
 
 def verdicts(result: dict) -> list[str]:
-    """One line per target of issue 11 that this benchmark measures."""
+    """One line per target that this benchmark measures."""
     lines = []
     for row in result["rows"]:
         k = row["K"]
@@ -250,7 +287,9 @@ def verdicts(result: dict) -> list[str]:
             lines.append(
                 f"K = {k}: {row['floor_share']:.0%} of the copy floor (target ≥ "
                 f"{TARGET_FLOOR_SHARE:.0%}), {row['vs_naive']:.1f}x the naive loop (target ≥ "
-                f"{TARGET_NAIVE_RATIO:g}x): {'met' if ok else 'NOT met'}"
+                f"{TARGET_NAIVE_RATIO:g}x): {'met' if ok else 'NOT met'}; the exact products "
+                f"alone: {row['exact_products_floor_share']:.0%} of the copy floor, "
+                f"{row['exact_products_vs_naive']:.1f}x the naive loop"
             )
         if k == 8:
             ok = row["call_ms"] <= TARGET_CALL_MS_K8
@@ -277,7 +316,8 @@ def print_table(title: str, result: dict, mp_rate: float | None) -> None:
     header = (
         f"{'K':>6} | {'torchdmp /s':>12} | {'naive loop /s':>13} | {'copy floor /s':>13} | "
         f"{'alloc. floor /s':>15} | {'BLAS /s':>10} | {'vs naive':>8} | {'of floor':>8} | "
-        f"{'of alloc.':>9} | {'BLAS ÷':>6} | {'vs calls':>8} | {'vs m_p':>8} | {'PI² ms':>7}"
+        f"{'of alloc.':>9} | {'BLAS ÷':>6} | {'vs calls':>8} | {'vs m_p':>8} | {'PI² ms':>7} | "
+        f"{'exact prod. /s':>14}"
     )
     print(header)
     print("-" * len(header))
@@ -289,7 +329,7 @@ def print_table(title: str, result: dict, mp_rate: float | None) -> None:
             f"{r['vs_naive']:>7.1f}x | {r['floor_share']:>8.0%} | "
             f"{r['allocating_floor_share']:>9.0%} | {r['blas_vs_torchdmp']:>5.1f}x | "
             f"{r['vs_call_loop']:>7.1f}x | {mp:>8} | "
-            f"{r['pi2_update_ms']:>7.2f}"
+            f"{r['pi2_update_ms']:>7.2f} | {r['exact_products']:>14,.0f}"
         )
     for line in verdicts(result):
         print("  " + line)

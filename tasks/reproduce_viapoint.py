@@ -48,6 +48,8 @@ BEFORE = {
     "greedy": (46.7, 11.3),
     "hierarchical": (39.5, 2.45),
 }
+#: updates between two checkpoints of a session (each write costs more than an update)
+CHECKPOINT_EVERY = 10
 COMPONENT_COLOURS = {"viapoint": "tab:blue", "velocity": "tab:green", "control": "tab:gray"}
 #: ViapointConfig's defaults, repeated here so that --help need not import torch (a test
 #: checks that they agree)
@@ -134,6 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--checkpoint-every",
+        type=cli.integer(1),
+        default=CHECKPOINT_EVERY,
+        help="write each session's checkpoint every N updates and after the last; a killed "
+        "run recomputes the updates since, to the same bits (the results do not depend on it)",
+    )
     cli.add_fingerprint_option(p)
     p.add_argument(
         "--jobs",
@@ -413,6 +422,7 @@ def run_planned(
     figure_every: int,
     crash_after: int | None = None,
     on_update=None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
 ) -> SessionResult:
     """Run (or resume, or load) one planned session, in this process or in a worker."""
     from torchdmp.tasks.runner import run_session
@@ -430,6 +440,7 @@ def run_planned(
         on_update=on_update,
         crash_after=crash_after,
         settings=session.settings,
+        checkpoint_every=checkpoint_every,
     )
 
 
@@ -492,6 +503,7 @@ def run_sessions(
         tensorboard=not args.no_tensorboard,
         figure_every=args.figure_every,
         crash_after=args.crash_after,
+        checkpoint_every=args.checkpoint_every,
     )
     if args.backend == "ray":
         from torchdmp.tasks import backends
@@ -572,16 +584,19 @@ def main(argv: list[str] | None = None) -> int:
             bar.close()
             cli.fail(PROG, str(err))
         bar.close()
+        learned = time.perf_counter()
         results = summarise(config, sessions)
         atomic_write_json(out_dir / "results.json", results)
         write_figures(out_dir, config, sessions, results, pool)
+        drawn = time.perf_counter()
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     print_table(results)
     print(
         f"\nwrote {out_dir}/results.json, paths.png, costs.png, learning_curves.png "
-        f"in {time.perf_counter() - start:.1f} s"
+        f"in {time.perf_counter() - start:.1f} s (sessions {learned - start:.1f} s, results "
+        f"and figures {drawn - learned:.1f} s)"
     )
     if not args.no_tensorboard:
         print(f"TensorBoard: tensorboard --logdir {out_dir / 'tensorboard'}")

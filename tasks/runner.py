@@ -1,13 +1,17 @@
 """Resumable PI² learning sessions with TensorBoard logging, shared by the reproductions.
 
-A session is one learning run (one strategy, one seed). After every update its whole state
-(policy, optimizer with its random generator, learning curve) is written atomically to
-``checkpoint.pt``; a session killed at any moment and started again continues from its last
-checkpoint and ends exactly as an uninterrupted one. The state is serialised at once, and the
-file written (and synced to disk) by a background thread while the next update is computed;
-a session waits for one write to finish before it starts the next, and before it returns. A
-session killed during a write therefore resumes from the update before, as it would if killed
-during a synchronous write.
+A session is one learning run (one strategy, one seed). Every ``checkpoint_every`` updates
+(by default after every update) and after the last one, its whole state (policy, optimizer
+with its random generator, learning curve) is written atomically to ``checkpoint.pt``; a
+session killed at any moment and started again continues from its last checkpoint and ends
+exactly as an uninterrupted one. The updates after the last checkpoint are computed again
+on resume, from the saved random generator, bit for bit as before: a longer interval loses
+no result, it only trades the time of writing checkpoints against the time a resumed run
+recomputes (at most ``checkpoint_every`` − 1 updates per session). The state is serialised
+at once, and the file written (and synced to disk) by a background thread while the next
+update is computed; a session waits for one write to finish before it starts the next, and
+before it returns. A session killed during a write therefore resumes from the checkpoint
+before, as it would if killed during a synchronous write.
 
 A checkpoint also holds the *settings* it was made under: the task's whole configuration and
 the session's PI² settings (:func:`session_settings`). It is resumed only when they equal the
@@ -299,6 +303,7 @@ def run_session(
     max_retries: int = 10,
     settings: Mapping[str, Any] | None = None,
     make_optimizer: Callable[[list[dict], SessionSpec], Any] | None = None,
+    checkpoint_every: int = 1,
 ) -> SessionResult:
     """Run (or resume, or just load) one learning session.
 
@@ -320,14 +325,27 @@ def run_session(
             (any :class:`~torchdmp.RolloutOptimizer`: PIBB, CMAES, …); default
             ``PI2(groups, spec.n_rollouts, strategy=spec.strategy, decay=spec.decay,
             eliteness=spec.eliteness, seed=spec.seed)``.
+        checkpoint_every: write the checkpoint after every this many updates (u divisible
+            by it) and after the last one; a resumed session recomputes the updates since
+            its last checkpoint exactly (see the module docstring). Not a setting of the
+            session: it changes no result, and a checkpoint resumes under any value.
 
     Raises:
+        InvalidArgumentError: ``checkpoint_every`` is not an integer >= 1.
         CheckpointError: the checkpoint is unreadable or was made under other settings.
     """
     import torch
 
     from torchdmp import PI2
 
+    if (
+        isinstance(checkpoint_every, bool)
+        or not isinstance(checkpoint_every, int)
+        or checkpoint_every < 1
+    ):
+        raise InvalidArgumentError(
+            f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}"
+        )
     session_dir = Path(session_dir)
     ckpt_path = session_dir / "checkpoint.pt"
     if settings is None:
@@ -419,7 +437,8 @@ def run_session(
                 if in_batch and len(history) == opt.updates:
                     record(metrics)
                     assert before is not None
-                    save(before)
+                    if opt.updates % checkpoint_every == 0:
+                        save(before)
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", TorchDMPWarning)  # reported below
@@ -462,7 +481,7 @@ def run_session(
                             monitor.log_figure("policy", fig, u)
             if in_batch and u == spec.n_updates:
                 record(task.evaluate(sequence))
-            if not in_batch or u == spec.n_updates:
+            if u == spec.n_updates or (not in_batch and u % checkpoint_every == 0):
                 save(opt.state_dict())
             if on_update is not None:
                 on_update()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy as copy_module
 import math
 
 import numpy as np
@@ -463,3 +464,87 @@ def test_constant_buffers_hold_no_subnormal_numbers() -> None:
             )
             < torch.finfo(torch.float32).tiny
         )
+
+
+# ---------------------------------------------------------------- outputs and output storage
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    """The bit pattern of a float tensor (so that −0 and +0 differ, and NaNs compare)."""
+    t = t.detach().contiguous()
+    return t.view(torch.int64 if t.dtype == F64 else torch.int32)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+@pytest.mark.parametrize("k", [3, 700])  # one product for all outputs; blocked products
+def test_selected_outputs_are_the_bits_of_the_default_roll_out(dtype, k: int) -> None:
+    gen = torch.Generator().manual_seed(5)
+    dmp = DMP(4, 6, dt=0.005, start=[0.1, -0.2, 0.3, 0.0], goal=[1.0, 0.4, -0.5, 0.0], dtype=dtype)
+    theta = (5 * torch.randn(k, 4, 6, generator=gen)).to(dtype)
+    v0 = torch.randn(k, 4, generator=gen).to(dtype)
+    with torch.no_grad():
+        full = dmp(theta=theta, start_velocity=v0)
+        full_bits = {n: _bits(getattr(full, n)).clone() for n in torchdmp.dmp.OUTPUTS}
+        for chosen in (("velocities",), ("forcing", "positions"), "accelerations"):
+            part = dmp(theta=theta, start_velocity=v0, outputs=chosen)
+            names = (chosen,) if isinstance(chosen, str) else chosen
+            for name in torchdmp.dmp.OUTPUTS:
+                value = getattr(part, name)
+                if name in names:
+                    assert torch.equal(_bits(value), full_bits[name]), name
+                else:
+                    assert value is None, name
+        coupled = dmp(
+            theta=theta[:2],
+            start_velocity=v0[:2],
+            coupling=lambda t, x, xd: torch.zeros_like(x),
+            outputs=["velocities"],
+        )
+        assert coupled.positions is None and coupled.velocities.shape == (2, dmp.n_samples, 4)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_blocked_products_equal_the_differentiable_path_bit_for_bit(dtype) -> None:
+    """Large batches on the CPU without autograd are computed in cache-sized blocks from one
+    split of the right operand; the differentiable path (one exact product per output) and
+    each member rolled out alone give the same bits."""
+    gen = torch.Generator().manual_seed(9)
+    dmp = DMP(7, 10, dt=1 / 300, settling_time=0.1, goal=[1.0] * 7, dtype=dtype)
+    theta = (10 * torch.randn(400, 7, 10, generator=gen)).to(dtype)
+    theta[3] = -theta[3].abs()  # negative products only in some columns
+    with torch.no_grad():
+        blocked = dmp(theta=theta)
+        alone = dmp(theta=theta[3])
+    differentiable = dmp(theta=theta.clone().requires_grad_())
+    for name in torchdmp.dmp.OUTPUTS:
+        assert torch.equal(_bits(getattr(blocked, name)), _bits(getattr(differentiable, name)))
+        assert torch.equal(_bits(getattr(blocked, name)[3]), _bits(getattr(alone, name)))
+
+
+def test_kept_output_storage_never_overwrites_a_result_that_is_held() -> None:
+    gen = torch.Generator().manual_seed(2)
+    dmp = DMP(3, 10, goal=[1.0, 0.5, -0.5])
+    t1, t2 = (torch.randn(3000, 3, 10, generator=gen) for _ in range(2))
+    with torch.no_grad():
+        first = dmp(theta=t1)
+        copy = first.positions.clone()
+        second = dmp(theta=t2)  # the first result is held: new storage
+        assert torch.equal(first.positions, copy)
+        assert second.positions.data_ptr() != first.positions.data_ptr()
+        held = second.velocities.numpy()  # a numpy view holds the storage too
+        pointer = second.positions.data_ptr()
+        del first, second
+        third = dmp(theta=t1)  # positions' storage is free again, velocities' is not
+        assert third.positions.data_ptr() == pointer
+        assert torch.equal(third.positions, copy)
+        assert not np.shares_memory(held, third.velocities.numpy())
+        del third
+        clone = copy_module.deepcopy(dmp)  # copies start without kept storage
+        assert torch.equal(clone(theta=t1).positions, copy)
+        dmp.release_buffers()
+        assert torch.equal(dmp(theta=t1).positions, copy)
+
+
+def test_bad_outputs_are_refused_naming_the_argument() -> None:
+    dmp = DMP(2, 5)
+    for bad in ([], ["position"], "speed", 3):
+        with pytest.raises(InvalidArgumentError, match="outputs must name"):
+            dmp(outputs=bad)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Literal
 
 import torch
@@ -83,6 +83,93 @@ _ONE_PRODUCT_UP_TO = 1 << 16
 
 #: roll-outs whose outputs need fewer bytes are not checked against the available memory
 MEMORY_CHECK_FROM = 1 << 28
+
+#: the per-sample outputs of a roll-out, in the order of :meth:`DMP._output_matrices`
+OUTPUTS = ("positions", "velocities", "accelerations", "forcing")
+
+#: float64 numbers per block of the large roll-out's products (1 MiB: it stays in cache)
+_BLOCK_ELEMENTS = 1 << 17
+
+
+def _storage_users(t: torch.Tensor) -> int | None:
+    """How many tensors (and storage objects) share the storage of ``t``, or None where
+    torch does not tell."""
+    count = getattr(torch._C, "_storage_Use_Count", None)
+    if count is None:
+        return None
+    return int(count(t.untyped_storage()._cdata))
+
+
+#: what :func:`_storage_users` gives for a tensor that shares its storage with nothing
+_SOLE_USER = _storage_users(torch.empty(1))
+
+
+class _OutputBuffers:
+    """The output storage of a module's last large roll-out, reused when nobody holds it.
+
+    A roll-out of K = 10⁴ returns four (T, K·D) tensors of tens of MB each. The C library
+    serves such allocations with fresh pages from the kernel and returns them on ``free``,
+    so that every call would pay a page fault per 4 KiB of output (more than the roll-out
+    itself). Instead, the module keeps each output's storage after the call and hands it
+    out again to the next roll-out of the same shape and dtype, but only when no other
+    tensor shares that storage any more (its use count, which counts every view, e.g. the
+    fields of a :class:`~torchdmp.Rollout` the caller still holds, or a numpy array of
+    them): a caller never sees a result it holds change. A buffer is taken out of the
+    module while a roll-out fills it, so concurrent calls never share one. The price is
+    that the module keeps the memory of its last large roll-out until the next one (or
+    :meth:`DMP.release_buffers`). Copies and pickles of the module start without buffers.
+    """
+
+    def __init__(self) -> None:
+        self._kept: dict[str, torch.Tensor] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+        """A (shape, dtype) CPU tensor for output ``name``: the kept one if it fits and is
+        not shared, else a new one."""
+        kept = self._kept.pop(name, None)  # atomic: one caller gets it
+        if (
+            kept is not None
+            and tuple(kept.shape) == shape
+            and kept.dtype == dtype
+            and _SOLE_USER is not None
+            and _storage_users(kept) == _SOLE_USER
+        ):
+            return kept
+        del kept  # freed before the new allocation
+        return torch.empty(shape, dtype=dtype)
+
+    def keep(self, name: str, tensor: torch.Tensor) -> None:
+        """Keep ``tensor`` (a roll-out's output storage) for the next roll-out."""
+        self._kept[name] = tensor
+
+    def clear(self) -> None:
+        self._kept.clear()
+
+    def __getstate__(self) -> dict:
+        return {}
+
+    def __setstate__(self, state: dict) -> None:
+        self._kept = {}
+
+    def __deepcopy__(self, memo: dict) -> _OutputBuffers:
+        return _OutputBuffers()
+
+
+def selected_outputs(outputs: Iterable[str] | str | None) -> tuple[str, ...]:
+    """The ``outputs`` argument of :meth:`DMP.forward` as names in :data:`OUTPUTS` order."""
+    if outputs is None:
+        return OUTPUTS
+    names = [outputs] if isinstance(outputs, str) else outputs
+    try:
+        names = list(names)
+    except TypeError:
+        names = [names]
+    unknown = [n for n in names if n not in OUTPUTS]
+    if unknown or not names:
+        raise InvalidArgumentError(
+            f"outputs must name at least one of {', '.join(OUTPUTS)}, got {outputs!r}"
+        )
+    return tuple(n for n in OUTPUTS if n in names)
 
 
 def _basis_argument(
@@ -296,6 +383,7 @@ class DMP(nn.Module):
                 "needed): use a larger dt"
             ) from err
         self._times = self.time.tolist()  # the sample times as the coupling term sees them
+        self._output_buffers = _OutputBuffers()
         # per output: max_t Σ_j<B |M_o[t, j]|, then max_t |M_o[t, j]| for x₀, g and ẋ₀
         outputs = masters["_outputs"].abs()  # (4, T, B + 3)
         shape_gain = outputs[..., :n_basis].sum(-1).amax(-1, keepdim=True)  # (4, 1)
@@ -413,6 +501,7 @@ class DMP(nn.Module):
         masters: dict[str, torch.Tensor] = self.__dict__.get("_masters") or {}
         before = {name: self._buffers[name].dtype for name in masters if name in self._buffers}
         out = super()._apply(fn, recurse)
+        self.release_buffers()
         for name, dtype in before.items():
             buffer = self._buffers[name]
             if buffer is not None and buffer.dtype != dtype:
@@ -423,6 +512,21 @@ class DMP(nn.Module):
             # the splits stay float64, made for the (new) dtype of the results
             self._buffers.update(self._splits(time.dtype, time.device))
         return out
+
+    def release_buffers(self) -> None:
+        """Let go of the output storage kept from the last large roll-out (see
+        :meth:`forward`); the next one allocates anew. Results already returned are not
+        affected."""
+        buffers = self.__dict__.get("_output_buffers")
+        if buffers is not None:
+            buffers.clear()
+
+    @property
+    def _output_buffers_(self) -> _OutputBuffers:
+        buffers = self.__dict__.get("_output_buffers")
+        if buffers is None:  # a module unpickled from an older version
+            buffers = self.__dict__["_output_buffers"] = _OutputBuffers()
+        return buffers
 
     def _normalised_basis(
         self, time: torch.Tensor, s: torch.Tensor, centres: torch.Tensor, widths: torch.Tensor
@@ -453,6 +557,7 @@ class DMP(nn.Module):
         start: torch.Tensor | None = None,
         start_velocity: torch.Tensor | None = None,
         coupling: Coupling | None = None,
+        outputs: Iterable[str] | str | None = None,
     ) -> Rollout:
         """Roll out the DMP.
 
@@ -469,10 +574,24 @@ class DMP(nn.Module):
             start_velocity: initial velocity ẋ₀ (DMPs in a sequence start at rest).
             coupling: optional c(t, x, ẋ) returning (*batch, n_dims), added to Eq. 1 as in
                 Eq. 24; evaluated once per time step (held over the step).
+            outputs: the per-sample outputs to compute, names from :data:`OUTPUTS`
+                (``"positions"``, ``"velocities"``, ``"accelerations"``, ``"forcing"``),
+                e.g. ``outputs=("velocities",)`` for a cost of the velocities alone
+                (default: all four). Each output of the uncoupled roll-out is one exact
+                product of its own, so an output not asked for costs nothing; it is None in
+                the result. Those computed are the same bits as with the default.
 
         Returns:
             A :class:`~torchdmp.Rollout` with (*batch, T, n_dims) positions, velocities,
             accelerations, forcing and coupling, and the phase and basis activations.
+
+        **Memory.** Large uncoupled roll-outs on the CPU (more than 2¹⁶ numbers per output)
+        are written into storage that the module keeps from its previous roll-out of the
+        same shape, when nothing else holds that storage any more (no field of the previous
+        result is alive, nor a view or numpy array of one): the C library would otherwise
+        hand out fresh pages from the kernel for every call and fault them in, which costs
+        more than the roll-out. A result that is still held is never overwritten; the
+        module then allocates anew. :meth:`release_buffers` gives the kept memory back.
 
         Raises:
             InvalidArgumentError: an argument of the wrong shape, dtype or device, batch
@@ -491,6 +610,7 @@ class DMP(nn.Module):
                 "coupling must be None or a callable c(t, x, xd) returning (*batch, "
                 f"{self.n_dims}), got {type(coupling).__name__}"
             )
+        selected = selected_outputs(outputs)
         theta = self._arg(
             "theta", self.theta if theta is None else theta, (self.n_dims, self.n_basis)
         )
@@ -502,13 +622,13 @@ class DMP(nn.Module):
             (self.n_dims,),
         )
         batch = self._batch_shape(theta=theta, goal=goal, start=start, start_velocity=v_start)
-        n_outputs = 4 if coupling is None else 5  # positions, velocities, accelerations, f, c
+        n_outputs = len(selected) if coupling is None else 5  # x, ẋ, ẍ, f; all and c
         if not torch.compiler.is_compiling():
             self._check_rollout_memory(batch, n_outputs)
         try:
             if coupling is None:
                 positions, velocities, accelerations, forcing = self._uncoupled(
-                    theta, goal, start, v_start, batch
+                    theta, goal, start, v_start, batch, selected
                 )
                 c = None
             else:
@@ -526,6 +646,13 @@ class DMP(nn.Module):
                 if checked:  # the inputs alone do not bound a coupled roll-out
                     self._check_overflow(
                         positions, velocities, accelerations, forcing, theta, goal, start
+                    )
+                if len(selected) < len(OUTPUTS):
+                    positions, velocities, accelerations, forcing = (
+                        value if name in selected else None
+                        for name, value in zip(
+                            OUTPUTS, (positions, velocities, accelerations, forcing), strict=True
+                        )
                     )
         except RuntimeError as err:
             if not _checks.is_allocation_failure(err):
@@ -553,8 +680,10 @@ class DMP(nn.Module):
         start: torch.Tensor,
         v_start: torch.Tensor,
         batch: torch.Size,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Positions, velocities, accelerations and forcing of the uncoupled roll-out.
+        outputs: tuple[str, ...] = OUTPUTS,
+    ) -> tuple[torch.Tensor | None, ...]:
+        """Positions, velocities, accelerations and forcing of the uncoupled roll-out (None
+        for those not in ``outputs``).
 
         All four are linear in a = [κ·amp·θ, x₀, g, ẋ₀] (see :meth:`_output_matrices`): one
         (T, B + 3) @ (B + 3, N·D) product per output, N the number of roll-outs, written
@@ -580,21 +709,90 @@ class DMP(nn.Module):
         )
         flat = a.reshape(-1, b + 3).T  # (B + 3, N·D)
         n = self.n_samples
-        split = self._outputs_split  # (4, T, 3(B + 3))
+        split = self._outputs_split  # (4, T, 3(B + 3) or 2(B + 3))
+        wanted = [OUTPUTS.index(name) for name in outputs]
+        outs: list[torch.Tensor | None] = [None] * len(OUTPUTS)
         if flat.shape[1] * n <= _ONE_PRODUCT_UP_TO:
-            # small batches: one product for all four outputs (fewer calls)
-            stacked = reproducible.matmul(None, flat, a_split=split).view(4, n, *full)
-            outs = list(stacked.movedim(1, -2).unbind(0))
+            # small batches: one product for all wanted outputs (fewer calls)
+            maps = split if len(wanted) == len(OUTPUTS) else split[wanted]
+            stacked = reproducible.matmul(None, flat, a_split=maps).view(len(wanted), n, *full)
+            for o, value in zip(wanted, stacked.movedim(1, -2).unbind(0), strict=True):
+                outs[o] = value
+        elif (
+            a.requires_grad
+            or a.device.type != "cpu"
+            or torch.compiler.is_compiling()
+            or torch.jit.is_tracing()
+        ):
+            # differentiable (or compiled, or on an accelerator): one product per output
+            for o in wanted:
+                value = reproducible.matmul(None, flat, a_split=split[o])
+                outs[o] = value.view(n, *full).movedim(0, -2)
         else:
-            # one allocation per output: each can be reused by the allocator on its own
-            outs = [
-                reproducible.matmul(None, flat, a_split=m).view(n, *full).movedim(0, -2)
-                for m in split
-            ]
-        positions, velocities, accelerations, forcing = outs  # (*batch, T, D) each
+            for o, value in zip(wanted, self._blocked_outputs(flat, wanted), strict=True):
+                outs[o] = value.view(n, *full).movedim(0, -2)
+        positions, velocities, accelerations, forcing = outs  # (*batch, T, D) each, or None
         if check_outputs:
-            self._check_overflow(positions, velocities, accelerations, forcing, theta, goal, start)
+            self._check_overflow(
+                *(o if o is not None else a.new_zeros(0) for o in outs), theta, goal, start
+            )
         return positions, velocities, accelerations, forcing
+
+    def _blocked_outputs(self, flat: torch.Tensor, wanted: list[int]) -> list[torch.Tensor]:
+        """The exact products M_o a of :meth:`_uncoupled` for large batches on the CPU, the
+        same bits as :func:`~torchdmp.reproducible.matmul` with fewer passes over memory.
+
+        The right operand a (B + 3, N·D) is split once for all outputs (into [a₂ₛ; aₛ] for
+        narrow results, [a₁; a₂; a₃] for float64 ones, as :func:`~torchdmp.reproducible.matmul`
+        splits it), and the products are formed in blocks of columns: each block's float64
+        result (T, columns) stays in the processor's cache, where it is rounded into the
+        output of the module's dtype. Every entry is the same exact sum (float64 sums:
+        the same fixed-order sum of the three levels) whatever the block, so the blocks
+        change no bit. The outputs are (T, N·D) tensors, reused from the previous call
+        where nobody holds them any more (see :class:`_OutputBuffers`).
+        """
+        k, m = flat.shape
+        n = self.n_samples
+        b64 = flat.to(torch.float64)
+        left = self._outputs_split  # (4, T, 2k or 3k)
+        wide = left.shape[-1] == 3 * k
+        if wide:
+            right = torch.cat(reproducible._slices(b64, 0, reproducible._slice_bits(k)), 0)
+        else:
+            bits = reproducible._narrow_bits(k)
+            exponent = reproducible._exponent(b64, 0)
+            right = torch.cat(
+                [
+                    reproducible._rounded_to(b64, exponent, 2 * bits),
+                    reproducible._rounded_to(b64, exponent, bits),
+                ]
+            )  # (2k, N·D)
+        buffers = self._output_buffers_
+        outs = [buffers.get(OUTPUTS[o], (n, m), flat.dtype) for o in wanted]
+        width = max(64, _BLOCK_ELEMENTS // n)
+        scratch = torch.empty((n, min(width, m)), dtype=torch.float64)
+        extra = torch.empty_like(scratch) if wide else None
+        for c in range(0, m, width):
+            w = min(width, m - c)
+            block = right[:, c : c + w]
+            acc = scratch[:, :w]
+            for out, o in zip(outs, wanted, strict=True):
+                lo = left[o]
+                if wide:
+                    assert extra is not None
+                    tmp = extra[:, :w]
+                    # (level 2 + level 3) + level 4, as reproducible.matmul adds them
+                    torch.mm(lo[:, 2 * k :], block[:k], out=acc)
+                    torch.mm(lo[:, k:], block[: 2 * k], out=tmp)
+                    acc.add_(tmp)
+                    torch.mm(lo, block, out=tmp)
+                    acc.add_(tmp)
+                else:
+                    torch.mm(lo, block, out=acc)
+                out[:, c : c + w].copy_(acc)
+        for o, out in zip(wanted, outs, strict=True):
+            buffers.keep(OUTPUTS[o], out)
+        return outs
 
     def _check_uncoupled_inputs(
         self,

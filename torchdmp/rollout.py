@@ -16,6 +16,9 @@ class Rollout:
         positions: (*batch, T, n_dims) x_t.
         velocities: (*batch, T, n_dims) ẋ_t.
         accelerations: (*batch, T, n_dims) ẍ_t.
+
+        (positions, velocities, accelerations and forcing are None when the roll-out was
+        asked for other outputs only, ``DMP.forward(outputs=...)``.)
         phase: (T,) s_t of Eq. 4.
         activations: (T, n_basis) Gaussian kernels w_j(s_t) of Eq. 3 (PI² uses them in Eq. 8, 11).
         basis: (T, n_basis) w_j s / Σ_k w_k: Eq. 2 without the amplitude (g − x₀).
@@ -29,13 +32,13 @@ class Rollout:
     """
 
     time: torch.Tensor
-    positions: torch.Tensor
-    velocities: torch.Tensor
-    accelerations: torch.Tensor
+    positions: torch.Tensor | None
+    velocities: torch.Tensor | None
+    accelerations: torch.Tensor | None
     phase: torch.Tensor
     activations: torch.Tensor
     basis: torch.Tensor
-    forcing: torch.Tensor
+    forcing: torch.Tensor | None
     coupling: torch.Tensor | None = None
 
     @property
@@ -51,15 +54,16 @@ class SequenceRollout:
     Attributes:
         primitives: one :class:`Rollout` per primitive, in order.
         time: (ΣT_d,) times of the concatenated path, from the start of the first primitive.
-        positions, velocities, accelerations: (*batch, ΣT_d, n_dims) concatenated path.
+        positions, velocities, accelerations: (*batch, ΣT_d, n_dims) concatenated path (None
+            for an output the roll-out was not asked for).
         boundaries: index of the first sample of each primitive in the concatenated path.
     """
 
     primitives: tuple[Rollout, ...]
     time: torch.Tensor
-    positions: torch.Tensor
-    velocities: torch.Tensor
-    accelerations: torch.Tensor
+    positions: torch.Tensor | None
+    velocities: torch.Tensor | None
+    accelerations: torch.Tensor | None
     boundaries: tuple[int, ...]
 
     def __len__(self) -> int:

@@ -259,3 +259,56 @@ def test_compare_of_a_run_without_updates_judges_nothing() -> None:
     checks = rpp.compare({"up-hierarchical": entry}, 5)
     assert checks and all(c["holds"] is None for c in checks.values())
     json.dumps(checks)
+
+
+SPARSE = textwrap.dedent(
+    """
+    import sys
+    from torchdmp.tasks.runner import SessionSpec, run_session
+    from torchdmp.tasks.viapoint import ViapointConfig, ViapointTask
+
+    out, every, crash = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    task = ViapointTask(ViapointConfig(n_updates=5, n_rollouts=4))
+    run_session(task, SessionSpec("hierarchical", 0, 5, 4, 0.95), out + "/s",
+                tensorboard_dir=out + "/tb", figure_every=0, checkpoint_every=every,
+                crash_after=crash or None)
+    """
+)
+
+
+def test_sparse_checkpoints_resume_to_the_same_bits_and_events(tmp_path) -> None:
+    """Checkpoints every 2 updates: a run killed after update 3 resumes from update 2 and
+    recomputes update 3 to the same history, parameters and TensorBoard steps."""
+
+    def run(out, every: int, crash: int) -> subprocess.CompletedProcess:
+        cmd = [sys.executable, "-c", SPARSE, str(out), str(every), str(crash)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+    assert run(tmp_path / "ref", 1, 0).returncode == 0
+    assert run(tmp_path / "k", 2, 3).returncode == -signal.SIGKILL
+    status = inspect_session(
+        tmp_path / "k" / "s",
+        session_settings(ViapointConfig(n_updates=5, n_rollouts=4).to_dict(), SPEC5),
+    )
+    assert status is not None and status.updates == 2 and not status.complete
+    done = run(tmp_path / "k", 2, 0)
+    assert done.returncode == 0, done.stderr
+    ref = torch.load(tmp_path / "ref" / "s" / "checkpoint.pt", weights_only=False)
+    resumed = torch.load(tmp_path / "k" / "s" / "checkpoint.pt", weights_only=False)
+    assert resumed["history"] == ref["history"]
+    for name, value in ref["sequence"].items():
+        assert torch.equal(resumed["sequence"][name], value), name
+    ref_tb, resumed_tb = _scalars(tmp_path / "ref" / "tb"), _scalars(tmp_path / "k" / "tb")
+    assert [s for s, _ in resumed_tb["eval/total"]] == [s for s, _ in ref_tb["eval/total"]]
+
+
+SPEC5 = SessionSpec("hierarchical", seed=0, n_updates=5, n_rollouts=4, decay=0.95)
+
+
+def test_checkpoint_every_must_be_a_positive_integer(tmp_path) -> None:
+    from torchdmp.exceptions import InvalidArgumentError
+
+    task = ViapointTask(ViapointConfig(n_updates=1, n_rollouts=4))
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(InvalidArgumentError, match="checkpoint_every"):
+            run_session(task, SPEC, tmp_path, checkpoint_every=bad)
