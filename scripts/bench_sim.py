@@ -15,10 +15,11 @@ with a filled one).
 Section 5 times the coupled roll-out of DMP 2 (K = 6, the pick-and-place avoidance coupling)
 with the numpy loop and fused field against the torch loop and per-box torch formula, and
 checks that both give the same numbers. Section 6 (``--session``) runs one pick-and-place
-learning session (up, hierarchical, seed 0) and breaks it down: imports (in a fresh
-interpreter), construction, per update sampling, DMP roll-out, IK, inverse dynamics, MuJoCo,
-cost and PI² step, and the end-of-run figures and videos; wall-clock and CPU seconds (CPU
-seconds include MuJoCo's threads).
+learning session (up, hierarchical, seed 0) twice, with the physics of earlier versions
+(1/1200 s, noslip 2, no proxy, every sample simulated) and with today's, and breaks each
+down: imports (in a fresh interpreter), construction, per update sampling, DMP roll-out,
+IK, inverse dynamics, MuJoCo, cost and PI² step, and the end-of-run figures and videos;
+wall-clock and CPU seconds (CPU seconds include MuJoCo's threads).
 
 Prints a table and writes the figures as JSON. Times are wall-clock medians on this
 machine (noisy on shared CPUs; compare ratios within one run).
@@ -294,8 +295,18 @@ class _TimedRunner:
         self._runner.close()
 
 
-def session_breakdown(n_updates: int, out: Path) -> dict[str, object]:
-    """One pick-and-place session (up, hierarchical, seed 0), broken down by phase."""
+#: the physics of earlier versions (before the faithfulness study), for "before" rows
+EARLIER_PHYSICS = {
+    "timestep": 1.0 / 1200.0,
+    "noslip_iterations": 2,
+    "hand_proxy": False,
+    "end_at_rest": False,
+}
+
+
+def session_breakdown(n_updates: int, out: Path, **physics: object) -> dict[str, object]:
+    """One pick-and-place session (up, hierarchical, seed 0), broken down by phase;
+    ``physics``: PickAndPlaceConfig physics fields (default: the task's defaults)."""
     import contextlib
     import subprocess
     import sys
@@ -315,7 +326,7 @@ def session_breakdown(n_updates: int, out: Path) -> dict[str, object]:
     imports = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                    check=True).stdout.split()[-1])  # fmt: skip
     phases = _Phases()
-    config = PickAndPlaceConfig(n_updates=n_updates)
+    config = PickAndPlaceConfig(n_updates=n_updates, **physics)  # type: ignore[arg-type]
     w, c = time.perf_counter(), time.process_time()
     world = PickAndPlace(config)
     task = PickAndPlaceTask(config, world)
@@ -375,6 +386,11 @@ def session_breakdown(n_updates: int, out: Path) -> dict[str, object]:
     other_cpu = session_cpu - sum(phases.cpu.get(p, 0.0) for p in inner)
     # inverse dynamics runs inside the executor, before MuJoCo's roll-out: not double counted
     return {
+        "physics": {
+            **config.physics.to_dict(),
+            "end_at_rest": config.end_at_rest,
+            "label": config.physics.label() + (", end at rest" if config.end_at_rest else ""),
+        },
         "updates": n_updates,
         "rollouts_per_batch": config.n_rollouts + 1,
         "imports_s": imports,
@@ -392,7 +408,10 @@ def session_breakdown(n_updates: int, out: Path) -> dict[str, object]:
 
 def print_session(row: dict) -> None:
     n = row["updates"]
-    print(f"one pick-and-place session, {n} updates, K+1 = {row['rollouts_per_batch']}:")
+    print(
+        f"one pick-and-place session, {n} updates, K+1 = {row['rollouts_per_batch']}, "
+        f"physics {row['physics']['label']}:"
+    )
     print(f"{'phase':<34}{'wall s':>10}{'CPU s':>10}{'wall/update':>13}")
     print(f"{'  imports (fresh interpreter)':<34}{row['imports_s']:>10.2f}")
     wall, cpu = row["phases_wall_s"], row["phases_cpu_s"]
@@ -453,9 +472,21 @@ def main() -> None:
         f"{'met' if coupled['per_step_new_us'] <= 40 else 'NOT met'}"
     )
     if args.session or args.session_only:
+        before = session_breakdown(
+            args.updates, args.out.parent / "bench_sim_session_before", **EARLIER_PHYSICS
+        )
         row = session_breakdown(args.updates, args.out.parent / "bench_sim_session")
+        results["session_earlier_physics"] = before
         results["session"] = row
+        print_session(before)
         print_session(row)
+        print(
+            f"MuJoCo CPU s per session: {before['phases_cpu_s']['mujoco']:.2f} -> "
+            f"{row['phases_cpu_s']['mujoco']:.2f} "
+            f"({row['phases_cpu_s']['mujoco'] / before['phases_cpu_s']['mujoco']:.2f}x; target "
+            "15 CPU s); session wall "
+            f"{before['session_wall_s']:.1f} -> {row['session_wall_s']:.1f} s (target 12 s)"
+        )
     if args.session_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
@@ -43,6 +43,9 @@ from torchdmp.tasks.avoidance import (
     cylinder_box_vectors,
 )
 from torchdmp.tasks.runner import ConfigMixin, check_primitive_ending
+
+if TYPE_CHECKING:
+    from torchdmp.robot.physics import PhysicsSettings
 
 Direction = Literal["up", "down"]
 
@@ -88,6 +91,12 @@ class PickAndPlaceConfig(ConfigMixin):
             on the *held* object; once it is released the field would push the hand (and
             the primitive away from its goal) on account of an object it no longer carries,
             so by default it stops when the release starts (when G stops, too).
+        timestep, noslip_iterations, hand_proxy: the simulation's physics (see
+            :class:`~torchdmp.robot.physics.PhysicsSettings`; chosen by the faithfulness
+            study, docs/physics.md).
+        end_at_rest: end each roll-out's simulation once the placed object rests upright,
+            untouched, 0.1 s after the hand has opened (see :meth:`PickAndPlace.rest_samples`);
+            its outcome and cost are then decided, only the settling hand is not simulated.
         strategy: "shape", "goal", "greedy" or "hierarchical".
         seed: PI²'s random seed.
     """
@@ -117,6 +126,10 @@ class PickAndPlaceConfig(ConfigMixin):
     settling_time: float | None = None
     exempt_tops: str = "all"
     avoid_after_release: bool = False
+    timestep: float = 1.0 / 1200.0
+    noslip_iterations: int = 2
+    hand_proxy: bool = False
+    end_at_rest: bool = True
     strategy: str = "hierarchical"
     seed: int = 0
 
@@ -153,6 +166,11 @@ class PickAndPlaceConfig(ConfigMixin):
                 f"exempt_tops must be 'all' or 'target', got {self.exempt_tops!r}"
             )
         check_primitive_ending(self.forcing_end, self.settling_time)
+        self.physics.substeps(self.dt)  # raises unless dt is a multiple of the timestep
+        if not isinstance(self.end_at_rest, bool):
+            raise InvalidArgumentError(
+                f"end_at_rest must be True or False, got {self.end_at_rest!r}"
+            )
         if not self.goal_axes or set(self.goal_axes) - set("xyz"):
             raise InvalidArgumentError(
                 "goal_axes must be a non-empty combination of 'x', 'y', 'z', "
@@ -164,6 +182,17 @@ class PickAndPlaceConfig(ConfigMixin):
         """Samples of the movement of DMP 1 and DMP 2, without their settling phases: the N
         of Eq. 25's 1/N."""
         return round(self.reach_duration / self.dt), round(self.transport_duration / self.dt)
+
+    @property
+    def physics(self) -> PhysicsSettings:
+        """The simulation's :class:`~torchdmp.robot.physics.PhysicsSettings`."""
+        from torchdmp.robot.physics import PhysicsSettings
+
+        return PhysicsSettings(
+            timestep=self.timestep,
+            noslip_iterations=self.noslip_iterations,
+            hand_proxy=self.hand_proxy,
+        )
 
     @property
     def release_index(self) -> int:
@@ -408,7 +437,18 @@ class PickAndPlace:
         # a roll-out counts as executable while IK tracks it within 1 cm (the executed path's
         # own tolerance); the cost then judges the outcome in simulation
         self.mapper = TaskSpaceMapper(dt=config.dt, tolerance=0.01, on_unreachable="report")
-        self.executor = MujocoExecutor(control_dt=config.dt, nthread=nthread)
+        self.executor = MujocoExecutor(
+            control_dt=config.dt, nthread=nthread, physics=config.physics
+        )
+
+    def rest_samples(self, n1: int, n: int) -> tuple[int, ...]:
+        """Samples of a sequence of ``n`` (DMP 1 having ``n1``) at which a roll-out whose
+        placed object rests may end (``end_at_rest``): from 0.1 s after the demonstrated
+        release has opened the hand (the rest test's 0.1 s window then sees the open hand)
+        every 0.25 s to the end."""
+        c = self.config
+        first = n1 + round((c.release_time + c.release_duration + 0.1) / c.dt)
+        return tuple(range(first, n, round(0.25 / c.dt)))
 
     def rollout(self, sequence: DMPSequence) -> tuple[SequenceRollout, torch.Tensor]:
         """DMP roll-out with obstacle avoidance in DMP 2; returns it and ẍ_avoid (K, T₂, 3)."""
@@ -422,13 +462,19 @@ class PickAndPlace:
             out = _batch_of_one(out)
         return out, out[1].coupling[..., :3]
 
-    def run(self, sequence: DMPSequence) -> Outcome:
-        """Roll out, map to joints, simulate and cost every roll-out of the batch."""
+    def run(self, sequence: DMPSequence, *, end_at_rest: bool | None = None) -> Outcome:
+        """Roll out, map to joints, simulate and cost every roll-out of the batch.
+        ``end_at_rest``: override the config's (False for a full simulation, e.g. a video)."""
         out, avoid = self.rollout(sequence)
         path = out.positions  # (K, T, 7)
         joints = self.mapper.map(path[..., :3])
         hand = self._hand(path[..., 3:])
-        execution = self.executor.execute(joints.q, joints.qd, joints.qdd, hand)
+        if end_at_rest is None:
+            end_at_rest = self.config.end_at_rest
+        rest = self.rest_samples(out[0].n_samples, path.shape[1]) if end_at_rest else ()
+        execution = self.executor.execute(
+            joints.q, joints.qd, joints.qdd, hand, end_at_rest=rest or None
+        )
         # judged by how well IK tracked the path, not by the mapper's conservative reach sphere
         tracked = joints.position_error.amax(dim=-1) <= self.mapper.tolerance
         executable = tracked & ~execution.diverged
@@ -593,6 +639,8 @@ class PickAndPlaceTask:
 
     def metrics(self, sequence: DMPSequence, outcome: Outcome, index: int) -> dict[str, float]:
         """Evaluation metrics of roll-out ``index`` of a batch (the noise-free policy)."""
+        from torchdmp.robot.model import WAM_TORQUE_LIMITS
+
         totals = outcome.costs.totals()
         out = {"total": float(totals["total"][index])}
         for name in ("grasp", "avoidance", "acceleration", "release_height"):
@@ -617,6 +665,10 @@ class PickAndPlaceTask:
         standing = object_standing(ex, self.world.geometry.target_top)
         out["placed"] = float(bool(standing[index]) and bool(outcome.executable[index]))
         out["executable"] = float(bool(outcome.executable[index]))
+        # joint torques against Barrett's limits (reported, not enforced: docs/physics.md)
+        limits = torch.tensor(WAM_TORQUE_LIMITS, dtype=ex.peak_torque.dtype)
+        out["peak_torque_ratio"] = float((ex.peak_torque[index] / limits).max())
+        out["samples_over_torque_limit"] = float(ex.over_torque_limit[index])
         for axis, v in zip("xyz", g1[:3].tolist(), strict=True):
             out[f"g1_{axis}"] = v
         for axis, v in zip("xyz", g2[:3].tolist(), strict=True):

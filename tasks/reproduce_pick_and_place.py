@@ -427,7 +427,7 @@ def write_videos(
             continue
         task = tasks[n]
         for label, seq in (("initial", task.make_sequence()), ("learned", sessions[n][0].sequence)):
-            outcome = task.world.run(seq)
+            outcome = task.world.run(seq, end_at_rest=False)  # the whole motion
             path = out / f"video_{n.split('-')[0]}_{label}.gif"
             videos.append(_render_video(path, outcome.execution.qpos[0].numpy()))
     return videos

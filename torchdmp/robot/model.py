@@ -36,6 +36,7 @@ __all__ = [
     "HAND_OPEN",
     "HAND_TILT",
     "REST_POSTURE",
+    "WAM_TORQUE_LIMITS",
     "arm_joint_limits",
     "build_arm_chain",
     "hand_orientation",
@@ -90,6 +91,10 @@ HAND_FORWARD_ORIENTATION: tuple[tuple[float, ...], ...] = tuple(
 #: 0, hand in HAND_FORWARD_ORIENTATION; the grasp site is then at (0, 0.55, 0.60) m, in front
 #: of the cupboard (front edge y = 0.76) above the centre shelf. Solved once by IK.
 REST_POSTURE: tuple[float, ...] = (1.5708, 0.1481, 0.0, 2.2661, 0.0, -0.4071, 0.0)
+
+#: Barrett's published joint torque limits of the 7-DOF WAM (N m), joints 1 to 7
+#: (assets/README.md). The model reports torques against them; it does not enforce them.
+WAM_TORQUE_LIMITS: tuple[float, ...] = (25.0, 20.0, 15.0, 15.0, 5.0, 5.0, 5.0)
 
 #: Hand posture commands (spread, F1, F2, F3 proximal flexion; rad): open for the approach,
 #: closed for the power grasp of the cylinder (the fingers stop on the object; the position

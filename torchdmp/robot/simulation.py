@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -35,20 +36,24 @@ import numpy as np
 import torch
 
 from torchdmp import _checks
+from torchdmp.assets import model_path
 from torchdmp.exceptions import InvalidArgumentError, NonFiniteError
 from torchdmp.robot.model import (
     ARM_JOINTS,
     HAND_ACTUATORS,
     HAND_OPEN,
     REST_POSTURE,
-    load_scene_model,
+    WAM_TORQUE_LIMITS,
 )
+from torchdmp.robot.physics import PhysicsSettings
 
 __all__ = ["ExecutionResult", "MujocoExecutor"]
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CTRL_SPEC = mujoco.mjtState.mjSTATE_CTRL
 _FINGER_SENSORS = ("touch_f1", "touch_f2", "touch_f3")
+#: a cylinder "at rest" (end_at_rest): speed (m/s), spin (rad/s), cos of the largest tilt
+_REST_SPEED, _REST_SPIN, _UPRIGHT = 0.005, 0.05, float(np.cos(np.radians(15.0)))
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,9 @@ class ExecutionResult:
         qpos: (K, T, nq) full MuJoCo qpos (arm, hand, object free joint), for rendering.
         arm_q, arm_qd: (K, T, 7) executed arm joint positions (rad) and velocities.
         arm_torque: (K, T, 7) total actuator torque on each arm joint (N m).
+        peak_torque: (K, 7) the largest |arm_torque| of each joint over the roll-out (N m).
+        over_torque_limit: (K,) samples at which some joint's |torque| exceeds Barrett's
+            limit (:data:`~torchdmp.robot.model.WAM_TORQUE_LIMITS`); reported, not enforced.
         hand_q: (K, T, 4) executed spread and F1..F3 proximal angles (rad).
         grasp_pos: (K, T, 3) grasp-site position: the executed end-effector path (m).
         object_pos: (K, T, 3) cylinder centre (m); object_quat: (K, T, 4) (w, x, y, z).
@@ -72,6 +80,9 @@ class ExecutionResult:
         object_supported: (K, T) the cylinder touches the cupboard (a shelf or panel).
         diverged: (K,) the simulation became unstable; diverged_step: (K,) first affected
             sample (-1 if none). Samples from there on repeat the last valid one.
+        ended_at: (K,) samples simulated (T, or the sample where a roll-out ended at rest,
+            see ``end_at_rest`` of :meth:`MujocoExecutor.execute`); later ones hold the
+            state of its last physics step.
     """
 
     time: torch.Tensor
@@ -79,6 +90,8 @@ class ExecutionResult:
     arm_q: torch.Tensor
     arm_qd: torch.Tensor
     arm_torque: torch.Tensor
+    peak_torque: torch.Tensor
+    over_torque_limit: torch.Tensor
     hand_q: torch.Tensor
     grasp_pos: torch.Tensor
     object_pos: torch.Tensor
@@ -91,6 +104,7 @@ class ExecutionResult:
     object_supported: torch.Tensor
     diverged: torch.Tensor
     diverged_step: torch.Tensor
+    ended_at: torch.Tensor
 
 
 def _cylinder_bottom_z(pos: np.ndarray, quat: np.ndarray, radius: float, half: float) -> np.ndarray:
@@ -109,6 +123,8 @@ class MujocoExecutor:
         kp, kd: (7,) arm PD gains; default Barrett's shipped gains (from the MJCF).
         feedforward: add inverse-dynamics torques (off: PD only, for comparison).
         max_speed: joint speed (rad/s or m/s) above which a roll-out counts as diverged.
+        physics: timestep, noslip and collision geometry (default: :class:`PhysicsSettings`,
+            the settings the faithfulness study chose).
     """
 
     def __init__(
@@ -120,6 +136,7 @@ class MujocoExecutor:
         kd: np.ndarray | None = None,
         feedforward: bool = True,
         max_speed: float = 100.0,
+        physics: PhysicsSettings | None = None,
     ) -> None:
         control_dt = _checks.positive_float("control_dt", control_dt)
         max_speed = _checks.positive_float("max_speed", max_speed)
@@ -127,15 +144,16 @@ class MujocoExecutor:
             nthread = _checks.positive_int("nthread", nthread)
         if not isinstance(feedforward, bool | np.bool_):
             raise InvalidArgumentError(f"feedforward must be True or False, got {feedforward!r}")
-        self.model = load_scene_model()
-        m = self.model
-        ratio = control_dt / m.opt.timestep
-        self.substeps = round(ratio)
-        if self.substeps < 1 or abs(ratio - self.substeps) > 1e-6:
+        if physics is None:
+            physics = PhysicsSettings()
+        elif not isinstance(physics, PhysicsSettings):
             raise InvalidArgumentError(
-                f"control_dt must be a positive multiple of the physics timestep "
-                f"{m.opt.timestep}, got {control_dt}"
+                f"physics must be a PhysicsSettings or None, got {type(physics).__name__}"
             )
+        self.physics = physics
+        self.substeps = physics.substeps(control_dt)
+        self.model = physics.build(str(model_path("scene")))
+        m = self.model
         self.control_dt = float(control_dt)
         self.feedforward = bool(feedforward)
         self.max_speed = float(max_speed)
@@ -180,6 +198,12 @@ class MujocoExecutor:
         self._runner = mujoco.rollout.Rollout(nthread=self.nthread)
         self._nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
         self._object_rest = self._settle_object()
+
+    @property
+    def object_rest(self) -> np.ndarray:
+        """(7,) the cylinder's settled pose on the centre shelf (position, quaternion w x y z),
+        where every roll-out starts it by default."""
+        return self._object_rest.copy()
 
     # ------------------------------------------------------------------ setup helpers
     def _set_gains(self, ids: np.ndarray, gains: object, name: str, *, position: bool) -> None:
@@ -339,6 +363,7 @@ class MujocoExecutor:
         hand: torch.Tensor | np.ndarray,
         *,
         object_qpos: np.ndarray | None = None,
+        end_at_rest: int | Sequence[int] | None = None,
     ) -> ExecutionResult:
         """Simulate K roll-outs.
 
@@ -348,6 +373,14 @@ class MujocoExecutor:
             hand: (K, T, 4) hand commands (spread, F1, F2, F3 proximal flexion; rad).
             object_qpos: (7,) initial cylinder pose (position, quaternion w x y z);
                 default: at rest on the centre shelf.
+            end_at_rest: a sample index a (0 < a < T), or increasing ones. Every roll-out
+                is simulated up to a; one whose cylinder is then at rest (over the last
+                0.1 s: speed below 5 mm/s, spin below 0.05 rad/s), upright (tilt < 15°) and
+                touched by no part of the hand ends there: its remaining samples hold the
+                state of its last physics step (and ``ended_at`` says so). The others go on
+                from their state at a (the solver's warm start restarts from zero there) to
+                the next index.
+                Default: simulate every sample.
 
         Returns:
             :class:`ExecutionResult`, float64 tensors.
@@ -361,21 +394,90 @@ class MujocoExecutor:
         m, s = self.model, self.substeps
         ctrl = np.repeat(self._controls(q_, qd_, qdd_, hand_), s, axis=1)  # (K, T*s, nu)
         init = self.initial_states(q_[:, 0], hand_[:, 0], object_qpos)  # (K, nstate)
+        if end_at_rest is None:
+            state, sens = self._rollout(init, ctrl)  # (K, T*s, nstate), (K, T*s, nsensordata)
+            return self._collect(init, state, sens, n, np.full(k, n))
+        stages = self._rest_stages(end_at_rest, n)
+        state = np.empty((k, n * s, self._nstate))
+        sens = np.empty((k, n * s, m.nsensordata))
+        ended_at = np.full(k, n)
+        going = np.arange(k)  # roll-outs still simulated
+        start, current = 0, init
+        for stop in (*stages, n):
+            piece = self._rollout(current, ctrl[going, start * s : stop * s])
+            state[going, start * s : stop * s], sens[going, start * s : stop * s] = piece
+            if stop == n:
+                break
+            resting = self._at_rest(state[going, : stop * s], sens[going, : stop * s])
+            done = going[resting]
+            ended_at[done] = stop
+            # the ended ones repeat their last step; time runs on (no automatic reset)
+            state[done, stop * s :] = state[done, stop * s - 1 : stop * s]
+            sens[done, stop * s :] = sens[done, stop * s - 1 : stop * s]
+            h = m.opt.timestep
+            state[done, stop * s :, 0] = init[done, :1] + h * np.arange(stop * s + 1, n * s + 1)
+            going = going[~resting]
+            if going.size == 0:
+                break
+            start, current = stop, state[going, stop * s - 1]
+        return self._collect(init, state, sens, n, ended_at)
+
+    @staticmethod
+    def _rest_stages(end_at_rest: object, n: int) -> tuple[int, ...]:
+        values = (end_at_rest,) if isinstance(end_at_rest, int | np.integer) else end_at_rest
+        try:
+            stages = tuple(int(a) for a in values if not isinstance(a, bool))  # type: ignore[union-attr]
+            ok = len(stages) == len(values) and len(stages) > 0  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or any(not 0 < a < n for a in stages) or list(stages) != sorted(set(stages)):
+            raise InvalidArgumentError(
+                f"end_at_rest must be a sample index, or increasing sample indices, in (0, {n}); "
+                f"got {end_at_rest!r}"
+            )
+        return stages
+
+    def _rollout(self, init: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``mujoco.rollout`` of the states (K, nstate) under the controls (K, S, nu)."""
+        m = self.model
         for d in self._datas:  # every roll-out starts from a pristine MjData
             mujoco.mj_resetData(m, d)
-        state, sens = self._runner.rollout(
-            [m] * k,
+        return self._runner.rollout(
+            [m] * init.shape[0],
             self._datas,
             init,
             ctrl,
             control_spec=_CTRL_SPEC,
-            nstep=n * s,
-            initial_warmstart=np.zeros((k, m.nv)),
-        )  # (K, T*s, nstate), (K, T*s, nsensordata)
-        return self._collect(init, state, sens, n)
+            nstep=ctrl.shape[1],
+            initial_warmstart=np.zeros((init.shape[0], m.nv)),
+        )
+
+    def _at_rest(self, state: np.ndarray, sens: np.ndarray) -> np.ndarray:
+        """(K,) the cylinder rests upright, untouched by the hand, over the last 0.1 s of
+        the physics steps given (state and sensors, (K, S, ·))."""
+        m, s = self.model, self.substeps
+        window = max(1, round(0.1 / (s * m.opt.timestep))) * s  # physics steps
+        window = min(window, state.shape[1])
+        v = state[:, -window:, 1 + m.nq + self._object_dof :][..., :6]  # (K, W, 6)
+        speed = np.sqrt((v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]) + v[..., 2] * v[..., 2])
+        spin = np.sqrt((v[..., 3] * v[..., 3] + v[..., 4] * v[..., 4]) + v[..., 5] * v[..., 5])
+        touched = np.zeros(state.shape[0], dtype=bool)
+        for name in (*_FINGER_SENSORS, "touch_palm"):
+            adr = self._sensor[name][0]
+            touched |= np.any(sens[:, -window:, adr] > 0.5, axis=1)
+        quat = state[:, -1, 1 + self._object_qpos + 3 : 1 + self._object_qpos + 7]
+        axis_z = 1.0 - 2.0 * (quat[:, 1] * quat[:, 1] + quat[:, 2] * quat[:, 2])
+        finite = np.all(np.isfinite(state[:, -window:]), axis=(1, 2))
+        return (
+            finite
+            & (speed.max(axis=1) < _REST_SPEED)
+            & (spin.max(axis=1) < _REST_SPIN)
+            & (axis_z > _UPRIGHT)
+            & ~touched
+        )
 
     def _collect(
-        self, init: np.ndarray, state: np.ndarray, sens: np.ndarray, n: int
+        self, init: np.ndarray, state: np.ndarray, sens: np.ndarray, n: int, ended_at: np.ndarray
     ) -> ExecutionResult:
         m, s = self.model, self.substeps
         k = init.shape[0]
@@ -417,13 +519,17 @@ class MujocoExecutor:
         fx, fy, fz = finger[..., 1], finger[..., 2], finger[..., 3]
         force = np.sqrt((fx * fx + fy * fy) + fz * fz)  # (K, T, 3), in a fixed order
         obj_pos, obj_quat = get("object_pos"), get("object_quat")
+        torque = stack([f"tau_j{i}" for i in range(1, 8)])  # (K, T, 7)
+        over = (np.abs(torque) > np.asarray(WAM_TORQUE_LIMITS)).any(axis=-1).sum(axis=-1)
         tt = lambda a: torch.as_tensor(np.ascontiguousarray(a))  # noqa: E731
         return ExecutionResult(
             time=tt(np.arange(n) * self.control_dt),
             qpos=tt(qpos_t),
             arm_q=tt(stack([f"q_j{i}" for i in range(1, 8)])),
             arm_qd=tt(stack([f"qd_j{i}" for i in range(1, 8)])),
-            arm_torque=tt(stack([f"tau_j{i}" for i in range(1, 8)])),
+            arm_torque=tt(torque),
+            peak_torque=tt(np.abs(torque).max(axis=1)),
+            over_torque_limit=tt(over),
             hand_q=tt(stack(["hand_spread", "hand_f1", "hand_f2", "hand_f3"])),
             grasp_pos=tt(get("grasp_pos")),
             object_pos=tt(obj_pos),
@@ -438,6 +544,7 @@ class MujocoExecutor:
             object_supported=tt(get("object_cupboard")[..., 0] > 0.5),
             diverged=tt(diverged),
             diverged_step=tt(step_t),
+            ended_at=tt(ended_at),
         )
 
     def close(self) -> None:
