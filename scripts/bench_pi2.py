@@ -11,7 +11,10 @@ two-primitive 3-D sequence at K = 8, the median time of:
   * step: ``opt.step(costs)`` (cost-to-go, probabilities, projected update, control cost,
     write-back, decay);
   * pi2: explore + step, the PI² side;
-  * update: the whole update as scripts/bench_rollouts.py times it.
+  * update: the whole update as scripts/bench_rollouts.py times it;
+  * at K >= 1000, the step's floor: its two reproducible primitives alone, the exact
+    float64 product (T, K) @ (K, D·B) of probabilities and noise and the reproducible exp
+    of the (K, T) scaled costs.
 
 Each phase is timed call by call (``time.perf_counter``), the median over the calls of a
 time budget per phase. Absolute times are noisy on shared machines; quote medians of the same
@@ -107,6 +110,27 @@ def dmp_case(k: int) -> tuple[Any, Any, Callable[[Any], Any]]:
     return dmp, opt, lambda out: (out.velocities**2).sum(-1)
 
 
+def step_floor(k: int, budget_s: float) -> dict[str, float]:
+    """Median ms of the two reproducible primitives a shape update at batch K cannot do
+    without (the 7-D DMP: D·B = 70 weights per roll-out, T = 300 samples): the exact
+    product of the probabilities and the noise, (T, K) @ (K, D·B) in float64, and the
+    reproducible exp of the (K, T) scaled costs. A step at K takes at least their sum."""
+    import torch
+
+    from torchdmp import reproducible as rp
+
+    gen = torch.Generator().manual_seed(0)
+    probabilities = torch.rand(300, k, dtype=torch.float64, generator=gen)
+    noise = torch.randn(k, 70, dtype=torch.float64, generator=gen)
+    costs = -10.0 * torch.rand(k, 300, dtype=torch.float64, generator=gen)
+    out = {
+        "exact_product": median_ms(lambda: rp.matmul(probabilities, noise), budget_s),
+        "exp": median_ms(lambda: rp.exp(costs), budget_s),
+    }
+    out["sum"] = out["exact_product"] + out["exp"]
+    return out
+
+
 def first_construction_s() -> float:
     """Seconds of the first PI2(...) in a fresh process (torch and torchdmp imported)."""
     import subprocess
@@ -155,7 +179,10 @@ def main() -> None:
             for (k, phase), target in TARGETS.items()
             if k == key and phase in ms
         }
-        rows.append({"K": key, "ms": ms, "ratio_to_target": ratios})
+        row = {"K": key, "ms": ms, "ratio_to_target": ratios}
+        if isinstance(key, int) and key >= 1000:
+            row["step_floor_ms"] = step_floor(key, args.budget)
+        rows.append(row)
     first = first_construction_s()
 
     print(
@@ -171,6 +198,15 @@ def main() -> None:
             cell = f"{row['ms'][n]:.3f}" + ("" if ratio is None else f" ({ratio:.2f})")
             cells.append(f"{cell:>14}")
         print(f"{row['K']!s:>9} | " + " | ".join(cells))
+    for row in rows:
+        floor = row.get("step_floor_ms")
+        if floor is not None:
+            target = TARGETS.get((row["K"], "step"))
+            print(
+                f"K = {row['K']}: step {row['ms']['step']:.1f} ms; its floor, the exact product "
+                f"{floor['exact_product']:.1f} ms + the reproducible exp {floor['exp']:.1f} ms "
+                f"= {floor['sum']:.1f} ms" + ("" if target is None else f" (target {target:g} ms)")
+            )
     print(f"first PI2(...) in a fresh process: {first * 1e3:.1f} ms")
 
     result = {

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import sys
@@ -75,6 +76,14 @@ def parser() -> argparse.ArgumentParser:
         help="policies (initial and learned first) whose contact heights are logged",
     )
     p.add_argument("--threads", type=cli.integer(1), default=None, help="MuJoCo threads")
+    p.add_argument(
+        "--timing-repeats",
+        type=cli.integer(0),
+        default=3,
+        help="also time every setting on the initial and learned policies and two noisy "
+        "batches with one MuJoCo thread, interleaved, this many times (the least CPU time "
+        "counts; 0: skip)",
+    )
     return p
 
 
@@ -90,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         compare,
         contact_heights,
         flipped,
+        gravity_load,
         more_flips_p,
         policy_batches,
         simulate,
@@ -155,10 +165,29 @@ def main(argv: list[str] | None = None) -> int:
                 flipped(ref, sims[name]), flipped(ref, sims[BASELINE])
             )
         row["faithful"] = None if base_flips is None else row["vs_reference"]["flips"] <= base_flips
+    if args.timing_repeats:
+        timing_set = [b for b in batches if b.label != "noisy"]
+        timing_set += [b for b in batches if b.label == "noisy"][:2]
+        m = sum(b.q.shape[0] for b in timing_set)
+        best: dict[str, float] = {}
+        for _ in range(args.timing_repeats):
+            for name in names:
+                settings = dict(VARIANTS[name])
+                rest = bool(settings.pop("end_at_rest", False))
+                shift = float(settings.pop("object_shift", 0.0))
+                physics = PhysicsSettings(**settings)
+                _, cpu, _ = simulate(
+                    timing_set, physics, config, nthread=1, end_at_rest=rest, object_shift=shift
+                )
+                best[name] = min(best.get(name, math.inf), cpu)
+        for name in names:
+            rows[name]["cpu_s_per_rollout_one_thread"] = best[name] / m
+            rows[name]["one_thread_vs_baseline"] = best[name] / best.get(BASELINE, math.nan)
+        print(f"timed on {m} roll-outs, one thread, {args.timing_repeats} repeats", file=sys.stderr)
     heights = {}
     chosen = [b for b in batches if b.label != "noisy"][: args.contact_policies]
     if chosen:
-        z = contact_heights(chosen, PhysicsSettings(), config)
+        z, timers = contact_heights(chosen, PhysicsSettings(), config)
         half = 0.15
         heights = {
             "policies": len(chosen),
@@ -167,10 +196,16 @@ def main(argv: list[str] | None = None) -> int:
             "max_m": float(z.max()) if z.size else None,
             "proxy_side_half_length_m": half - 0.04,
             "outside_proxy_side": int((np.abs(z) > half - 0.04 + 1e-6).sum()),
+            "mujoco_timers_us_per_step": timers,
         }
         print(f"contact heights: {heights}", file=sys.stderr)
+    initial = batches[0]  # the initial policy moving up: its joints where the hand closes
+    grasp = initial.q[0, initial.rollout[0].n_samples - 1].numpy()
+    load = gravity_load(grasp, "wam_j2")
+    print(f"J2 gravity load at the grasp (N m): {load}", file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
     result = {
+        "j2_gravity_load_at_grasp_Nm": load,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "rollouts": n,
         "policy_set": counts,
@@ -192,17 +227,20 @@ def markdown(result: dict) -> str:
         f"{result['rollouts']} roll-outs {result['policy_set']}; "
         "outcomes against the 1/2400 s reference",
         "",
-        "| physics | MuJoCo CPU s | × 1/1200 s | held flips | placed flips | standing flips "
+        "| physics | MuJoCo CPU s | × 1/1200 s | CPU ms per roll-out, 1 thread | × 1/1200 s "
+        "| held flips | placed flips | standing flips "
         "| roll-outs flipped | p (more than 1/1200 s) | flips against 1/1200 s "
         "| final position Δ (m), median / max | total cost Δ, mean / max | faithful |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
     ]
     for row in rows.values():
         v = row["vs_reference"]
         ratio = row["cost_vs_baseline"]
         pos, cost = v["final_position_diff_m"], v["cost_total_diff"]
         lines.append(
-            f"| {row['label']} | {row['mujoco_cpu_s']:.1f} | {ratio:.2f} | {v['held_flips']} "
+            f"| {row['label']} | {row['mujoco_cpu_s']:.1f} | {ratio:.2f} "
+            f"| {1e3 * row.get('cpu_s_per_rollout_one_thread', math.nan):.0f} "
+            f"| {row.get('one_thread_vs_baseline', math.nan):.2f} | {v['held_flips']} "
             f"| {v['placed_flips']} | {v['standing_flips']} | {v['rollouts_flipped']} "
             f"| {row.get('more_flips_than_baseline_p', float('nan')):.2f} "
             f"| {row['vs_baseline']['flips'] if row['vs_baseline'] else '-'} "

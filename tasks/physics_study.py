@@ -293,14 +293,29 @@ def _stats(values: np.ndarray) -> dict[str, float]:
 
 def contact_heights(
     batches: list[PolicyBatch], physics: PhysicsSettings, config: PickAndPlaceConfig
-) -> np.ndarray:
+) -> tuple[np.ndarray, dict[str, float]]:
     """Heights (m, from the cylinder's centre along its axis) of every hand–cylinder contact
-    of ``batches``, one physics step at a time (slow: a Python loop; for a few policies)."""
+    of ``batches``, one physics step at a time (slow: a Python loop; for a few policies),
+    and MuJoCo's own timers over those steps (µs per step, one thread: ``step``,
+    ``collision``, ``narrow_phase``, ``constraint`` (the solver, noslip included), ...)."""
     import mujoco
 
     from torchdmp.robot import MujocoExecutor
 
     heights = []
+    timer = mujoco.mjtTimer
+    names = {
+        "step": timer.mjTIMER_STEP,
+        "collision": timer.mjTIMER_POS_COLLISION,
+        "broad_phase": timer.mjTIMER_COL_BROAD,
+        "narrow_phase": timer.mjTIMER_COL_NARROW,
+        "constraint": timer.mjTIMER_CONSTRAINT,
+        "kinematics": timer.mjTIMER_POS_KINEMATICS,
+        "make_constraints": timer.mjTIMER_POS_MAKE,
+        "project_constraints": timer.mjTIMER_POS_PROJECT,
+    }
+    totals = dict.fromkeys(names, 0.0)
+    steps = 0
     with MujocoExecutor(control_dt=config.dt, nthread=1, physics=physics) as executor:
         m = executor.model
         d = mujoco.MjData(m)
@@ -334,7 +349,11 @@ def contact_heights(
                     rot = d.xmat[obj_body].reshape(3, 3)
                     rel = d.contact.pos[pairs] - d.xpos[obj_body]  # (n, 3)
                     heights.append(rel @ rot[:, 2])
-    return np.concatenate(heights) if heights else np.zeros(0)
+                for key, t in names.items():  # the timers restart with mj_resetData
+                    totals[key] += d.timer[int(t)].duration
+                steps += ctrl.shape[1]
+    per_step = {key: 1e6 * v / max(steps, 1) for key, v in totals.items()}
+    return (np.concatenate(heights) if heights else np.zeros(0)), per_step
 
 
 def gravity_load(q: np.ndarray, joint: str = "wam_j2") -> dict[str, float]:

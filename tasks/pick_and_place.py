@@ -95,8 +95,9 @@ class PickAndPlaceConfig(ConfigMixin):
             :class:`~torchdmp.robot.physics.PhysicsSettings`; chosen by the faithfulness
             study, docs/physics.md).
         end_at_rest: end each roll-out's simulation once the placed object rests upright,
-            untouched, 0.1 s after the hand has opened (see :meth:`PickAndPlace.rest_samples`);
-            its outcome and cost are then decided, only the settling hand is not simulated.
+            untouched, 0.1 s after the hand has opened (see :meth:`PickAndPlace.rest_samples`):
+            the same outcomes and costs, bit for bit in the faithfulness study, and the
+            whole reproduction 7 % faster (docs/physics.md). Videos simulate every sample.
         strategy: "shape", "goal", "greedy" or "hierarchical".
         seed: PI²'s random seed.
     """

@@ -73,6 +73,7 @@ DEFAULTS: dict[str, Any] = {
     "release_duration": 1.0,
     "transport_duration": 3.0,
     "goal_axes": "xyz",
+    "end_at_rest": True,
 }
 
 
@@ -131,6 +132,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("xyz", "xy", "xz", "yz", "x", "y", "z"),
         default=d["goal_axes"],
         help="end-effector axes in which the goals are explored",
+    )
+    p.add_argument(
+        "--end-at-rest",
+        action=argparse.BooleanOptionalAction,
+        default=d["end_at_rest"],
+        help="end each learning roll-out's simulation once the placed object rests (the same "
+        "costs, bit for bit; see docs/physics.md)",
     )
     p.add_argument("--no-video", action="store_true", help="skip the GIF videos")
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
@@ -617,6 +625,7 @@ def main(argv: list[str] | None = None) -> int:
             settling_time=args.settling_time,
             exempt_tops=args.exempt_tops,
             avoid_after_release=args.avoid_after_release,
+            end_at_rest=args.end_at_rest,
             goal_axes=args.goal_axes,
             release_duration=args.release_duration,
             transport_duration=args.transport_duration,

@@ -191,3 +191,25 @@ def test_torques_are_reported_against_barretts_limits(executor, mapper, min_jerk
     assert float(smooth.peak_torque[0, 6]) < WAM_TORQUE_LIMITS[6]
     assert float(step.peak_torque[0, 6]) > WAM_TORQUE_LIMITS[6]
     assert int(step.over_torque_limit[0]) > int(smooth.over_torque_limit[0])
+
+
+def test_ending_at_rest_keeps_each_rollout_independent_of_its_batch(placement):
+    """A roll-out that ends early and one that goes on, in one batch and each alone: the same
+    bits (each continues from its own state, with its own zero warm start)."""
+    traj, hand = placement
+    n = traj.q.shape[1]
+    q, qd, qdd, h = (torch.cat([a, a]) for a in (traj.q, traj.qd, traj.qdd, hand))
+    h[1, -400:, 1:] = 2.2  # the second hand closes again on the placed cylinder: it goes on
+    stages = tuple(range(n - 150, n, 30))
+    with MujocoExecutor(nthread=2, physics=PhysicsSettings(timestep=1 / 600)) as ex:
+        both = ex.execute(q, qd, qdd, h, end_at_rest=stages)
+        alone = [
+            ex.execute(
+                q[i : i + 1], qd[i : i + 1], qdd[i : i + 1], h[i : i + 1], end_at_rest=stages
+            )
+            for i in range(2)
+        ]
+    assert int(both.ended_at[0]) < n and int(both.ended_at[1]) == n
+    for i in range(2):
+        assert torch.equal(both.qpos[i : i + 1], alone[i].qpos)
+        assert torch.equal(both.ended_at[i : i + 1], alone[i].ended_at)

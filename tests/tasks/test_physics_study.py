@@ -92,20 +92,20 @@ def policy_set():
 
 
 def test_the_chosen_physics_agrees_with_the_reference(policy_set):
-    """On the fixed set: ending at rest (the kept change) gives the very outcomes of the full
-    simulation, and the chosen physics agrees with the 1/2400 s reference on at least 90 % of
-    the roll-outs for each outcome (the study: 97 % and more over 277 roll-outs; the contact
-    dynamics is chaotic, so some flip under any change of step)."""
+    """On the fixed set: ending at rest gives the very outcomes and costs of the full
+    simulation, and the chosen physics agrees with the 1/2400 s reference on at least
+    90 % of the roll-outs for each outcome (the study: 97 % and more over 277 roll-outs; the
+    contact dynamics is chaotic, so some flip under any change, even of a micrometre)."""
     config, batches = policy_set
     assert sum(b.q.shape[0] for b in batches) == 12
-    assert config.end_at_rest
+    assert config.physics == PhysicsSettings() and config.end_at_rest  # the task's choice
     full, _, _ = simulate(batches, config.physics, config, end_at_rest=False)
     chosen, _, _ = simulate(batches, config.physics, config, end_at_rest=True)
     assert sum(int(r.ended_early.sum()) for r in chosen) > 0
     same = compare(full, chosen)
     assert same["flips"] == 0, same
     assert same["final_position_diff_m"]["max"] < 1e-3
-    assert same["cost_total_diff"]["max"] < 1e-3
+    assert same["cost_total_diff"]["max"] == 0.0  # the same costs, bit for bit
     reference, _, _ = simulate(batches, PhysicsSettings(timestep=1 / 2400), config)
     out = compare(reference, chosen)
     for name in ("held", "placed", "standing"):

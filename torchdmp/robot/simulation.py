@@ -197,6 +197,8 @@ class MujocoExecutor:
         self._id_data = mujoco.MjData(self._id_model)
         self._runner = mujoco.rollout.Rollout(nthread=self.nthread)
         self._nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
+        # physics steps of the rest test's window: 0.1 s in whole control periods
+        self._rest_window = max(1, round(0.1 / control_dt)) * self.substeps
         self._object_rest = self._settle_object()
 
     @property
@@ -408,7 +410,8 @@ class MujocoExecutor:
             state[going, start * s : stop * s], sens[going, start * s : stop * s] = piece
             if stop == n:
                 break
-            resting = self._at_rest(state[going, : stop * s], sens[going, : stop * s])
+            lo = max(0, stop * s - self._rest_window)  # the test reads the window alone
+            resting = self._at_rest(state[going, lo : stop * s], sens[going, lo : stop * s])
             done = going[resting]
             ended_at[done] = stop
             # the ended ones repeat their last step; time runs on (no automatic reset)
@@ -455,9 +458,8 @@ class MujocoExecutor:
     def _at_rest(self, state: np.ndarray, sens: np.ndarray) -> np.ndarray:
         """(K,) the cylinder rests upright, untouched by the hand, over the last 0.1 s of
         the physics steps given (state and sensors, (K, S, ·))."""
-        m, s = self.model, self.substeps
-        window = max(1, round(0.1 / (s * m.opt.timestep))) * s  # physics steps
-        window = min(window, state.shape[1])
+        m = self.model
+        window = min(self._rest_window, state.shape[1])
         v = state[:, -window:, 1 + m.nq + self._object_dof :][..., :6]  # (K, W, 6)
         speed = np.sqrt((v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]) + v[..., 2] * v[..., 2])
         spin = np.sqrt((v[..., 3] * v[..., 3] + v[..., 4] * v[..., 4]) + v[..., 5] * v[..., 5])
