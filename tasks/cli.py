@@ -126,16 +126,22 @@ def point(dims: int) -> Callable[[str], tuple[float, ...]]:
 
 
 def add_learning_options(
-    parser: argparse.ArgumentParser, defaults: dict[str, Any], *, sessions: str, goals: str
+    parser: argparse.ArgumentParser,
+    defaults: dict[str, Any],
+    *,
+    sessions: str,
+    goals: str,
+    seeds: list[int] | None = None,
 ) -> None:
     """The options both reproductions share: seeds, updates, K, Σθ, Σg and γ.
 
-    ``sessions`` says what a seed stands for, ``goals`` which goals Σg explores."""
+    ``sessions`` says what a seed stands for, ``goals`` which goals Σg explores, ``seeds``
+    the default seeds (0–4, the paper's five sessions)."""
     parser.add_argument(
         "--seeds",
         type=seed,
         nargs="+",
-        default=[0, 1, 2, 3, 4],
+        default=[0, 1, 2, 3, 4] if seeds is None else seeds,
         metavar="SEED",
         help=f"{sessions} (distinct integers >= 0)",
     )

@@ -98,6 +98,10 @@ class PickAndPlaceConfig(ConfigMixin):
             untouched, 0.1 s after the hand has opened (see :meth:`PickAndPlace.rest_samples`):
             the same outcomes and costs, bit for bit in the faithfulness study, and the
             whole reproduction 7 % faster (docs/physics.md). Videos simulate every sample.
+        shelf_spacing: distance between neighbouring shelves' top faces (m; the shipped
+            cupboard: 0.35; see :class:`~torchdmp.robot.scene.SceneLayout`).
+        perturb_ulps: move the initial policy's shape weights and goals by this many units in
+            the last place (see :func:`perturb_ulps`; 0: the policy as imitated).
         strategy: "shape", "goal", "greedy" or "hierarchical".
         seed: PI²'s random seed.
     """
@@ -131,6 +135,8 @@ class PickAndPlaceConfig(ConfigMixin):
     noslip_iterations: int = 2
     hand_proxy: bool = False
     end_at_rest: bool = True
+    perturb_ulps: int = 0
+    shelf_spacing: float = 0.35
     strategy: str = "hierarchical"
     seed: int = 0
 
@@ -168,6 +174,13 @@ class PickAndPlaceConfig(ConfigMixin):
             )
         check_primitive_ending(self.forcing_end, self.settling_time)
         self.physics.substeps(self.dt)  # raises unless dt is a multiple of the timestep
+        from torchdmp.robot.scene import SceneLayout
+
+        SceneLayout(self.shelf_spacing)  # raises for a spacing the cupboard cannot have
+        if isinstance(self.perturb_ulps, bool) or not isinstance(self.perturb_ulps, int):
+            raise InvalidArgumentError(
+                f"perturb_ulps must be an integer, got {self.perturb_ulps!r}"
+            )
         if not isinstance(self.end_at_rest, bool):
             raise InvalidArgumentError(
                 f"end_at_rest must be True or False, got {self.end_at_rest!r}"
@@ -237,12 +250,22 @@ class PickAndPlaceCosts:
 class SceneGeometry:
     """The shelves and the cylinder as tensors, with the shelves whose top face is exempt
     from avoidance (footnote 2) marked: every shelf (``exempt_tops="all"``) or only the
-    placement shelf (``"target"``)."""
+    placement shelf (``"target"``); ``shelf_spacing``: see
+    :class:`~torchdmp.robot.scene.SceneLayout` (default: the shipped scene)."""
 
-    def __init__(self, direction: str, exempt_tops: str = "all") -> None:
-        from torchdmp.robot.scene import CENTRE_SHELF, LOWER_SHELF, UPPER_SHELF, scene_geometry
+    def __init__(
+        self, direction: str, exempt_tops: str = "all", shelf_spacing: float | None = None
+    ) -> None:
+        from torchdmp.robot.scene import (
+            CENTRE_SHELF,
+            LOWER_SHELF,
+            UPPER_SHELF,
+            SceneLayout,
+            scene_geometry,
+        )
 
-        scene = scene_geometry()
+        layout = None if shelf_spacing is None else SceneLayout(shelf_spacing)
+        scene = scene_geometry(layout=layout)
         self.scene = scene
         self.source = CENTRE_SHELF
         self.target = UPPER_SHELF if direction == "up" else LOWER_SHELF
@@ -382,7 +405,7 @@ def _with_hand(motion) -> torch.Tensor:
 
 def make_sequence(config: PickAndPlaceConfig, geometry: SceneGeometry | None = None) -> DMPSequence:
     """Initial policy: two 7-D DMPs imitating the demonstration."""
-    geometry = geometry or SceneGeometry(config.direction, config.exempt_tops)
+    geometry = geometry or SceneGeometry(config.direction, config.exempt_tops, config.shelf_spacing)
     demos = demonstration(config, geometry)
     dmps = []
     for demo, duration in zip(
@@ -433,13 +456,18 @@ class PickAndPlace:
         from torchdmp.robot import MujocoExecutor, TaskSpaceMapper
 
         self.config = config
-        self.geometry = SceneGeometry(config.direction, config.exempt_tops)
+        self.geometry = SceneGeometry(config.direction, config.exempt_tops, config.shelf_spacing)
         self.field = AvoidanceField()
         # a roll-out counts as executable while IK tracks it within 1 cm (the executed path's
         # own tolerance); the cost then judges the outcome in simulation
         self.mapper = TaskSpaceMapper(dt=config.dt, tolerance=0.01, on_unreachable="report")
+        from torchdmp.robot.scene import SceneLayout
+
         self.executor = MujocoExecutor(
-            control_dt=config.dt, nthread=nthread, physics=config.physics
+            control_dt=config.dt,
+            nthread=nthread,
+            physics=config.physics,
+            layout=SceneLayout(config.shelf_spacing),
         )
 
     def rest_samples(self, n1: int, n: int) -> tuple[int, ...]:
@@ -616,7 +644,10 @@ class PickAndPlaceTask:
         self._initial_path = None
 
     def make_sequence(self) -> DMPSequence:
-        return make_sequence(self.config, self.world.geometry)
+        sequence = make_sequence(self.config, self.world.geometry)
+        if self.config.perturb_ulps:
+            perturb_ulps(sequence, self.config.perturb_ulps)
+        return sequence
 
     def pi2_groups(self, sequence: DMPSequence) -> list[dict]:
         return pi2_groups(sequence, self.config)
@@ -651,10 +682,15 @@ class PickAndPlaceTask:
         out["F1"] = float(g1[2] - self.initial_goals[0][2])
         out["F2"] = float(g2[2] - self.initial_goals[1][2])
         out["F3"] = float(outcome.rollout[1].positions[index, :, 1].min())
+        # the share of DMP 2's transport (up to the release) with avoidance active: the
+        # paper's red segments (Fig. 10)
+        active = rp.norm(outcome.avoidance[index, : self.config.release_index], dim=-1) > 0
+        out["avoidance_active_fraction"] = float(active.double().mean())
         ex = outcome.execution
         n1 = outcome.rollout[0].n_samples
         held = object_in_gripper(ex, n1, self.config.release_index)
         out["held_fraction"] = float(held[index].double().mean())
+        out["held_at_release"] = float(bool(held[index, -1]) and bool(outcome.executable[index]))
         # how far each primitive's end-effector path ends from its goal, and how fast
         ends = [
             rp.norm(o.positions[index, -1, :3] - _member(p.goal.detach(), index)[:3])
@@ -665,6 +701,8 @@ class PickAndPlaceTask:
         out["max_end_speed_m_s"] = float(max(speeds))
         standing = object_standing(ex, self.world.geometry.target_top)
         out["placed"] = float(bool(standing[index]) and bool(outcome.executable[index]))
+        on_shelf = object_on_shelf(ex, self.world.geometry.target_top)
+        out["on_shelf"] = float(bool(on_shelf[index]) and bool(outcome.executable[index]))
         out["executable"] = float(bool(outcome.executable[index]))
         # joint torques against Barrett's limits (reported, not enforced: docs/physics.md)
         limits = torch.tensor(WAM_TORQUE_LIMITS, dtype=ex.peak_torque.dtype)
@@ -691,6 +729,18 @@ class PickAndPlaceTask:
         )
         fig.tight_layout()
         return fig
+
+
+def perturb_ulps(sequence: DMPSequence, ulps: int) -> None:
+    """Move every shape weight and goal of ``sequence`` by ``ulps`` units in the last place
+    (toward +inf; toward -inf for negative ``ulps``), in place: the smallest change a policy
+    can have, to measure how much of a result is chaos."""
+    direction = math.inf if ulps > 0 else -math.inf
+    with torch.no_grad():
+        for param in sequence.parameters():
+            target = torch.full_like(param, direction)
+            for _ in range(abs(int(ulps))):
+                param.copy_(torch.nextafter(param, target))
 
 
 def _member(goal: torch.Tensor, index: int) -> torch.Tensor:

@@ -1,13 +1,16 @@
 """Reproduce the pick-and-place experiments of Stulp & Schaal (2011), section V (Figs. 10–12).
 
-Experiments (each 5 learning sessions of 12 updates × K = 5 = 60 roll-outs):
+Experiments (each 20 learning sessions by default, seeds 0–19, of 12 updates × K = 5 = 60
+roll-outs; the paper's 5 are seeds 0–4):
 
 * moving the cylinder up and down with hierarchical PI² (Figs. 10, 11);
 * the four strategies (shape, goal, greedy, hierarchical) for moving up (Fig. 12).
 
 Writes, under ``--out`` (default ``runs/pick_and_place``): ``results.json`` (learning curves,
-features F1–F3, cost components, the paper's findings beside ours), ``learning_curves.png``
-(Fig. 10 inset), ``strategies.png`` (Fig. 12 left), ``features.png`` (Fig. 11),
+features F1–F3, cost components, per experiment its statistics
+(:mod:`torchdmp.tasks.statistics`), the rank tests between strategies, the paper's findings
+with their tests and verdicts), ``final_costs.png``, ``learning_curves.png`` (Fig. 10
+inset), ``strategies.png`` (Fig. 12 left), ``features.png`` (Fig. 11),
 ``paths_up.png``, ``paths_down.png`` (Fig. 10), ``paths_strategies.png`` (Fig. 12 right),
 GIF videos of the initial and learned motions, TensorBoard logs under ``tensorboard/``, and a
 checkpoint per session under ``sessions/`` (a killed run resumes where it stopped).
@@ -59,6 +62,8 @@ VIDEO_FPS, VIDEO_SIZE = 10, (400, 300)
 #: "converged": the last this many roll-outs lowered the mean cost by at most 10 % of the
 #: whole decrease (defined in roll-outs, so it holds for any K and number of updates)
 CONVERGENCE_ROLLOUTS = 10
+#: sessions per experiment by default (seeds 0 … SEEDS − 1); the paper's 5 are seeds 0–4
+SEEDS = 20
 #: PickAndPlaceConfig's defaults, repeated so that --help need not import torch (a test
 #: checks that they agree)
 DEFAULTS: dict[str, Any] = {
@@ -74,6 +79,8 @@ DEFAULTS: dict[str, Any] = {
     "transport_duration": 3.0,
     "goal_axes": "xyz",
     "end_at_rest": True,
+    "perturb_ulps": 0,
+    "shelf_spacing": 0.35,
 }
 
 
@@ -94,7 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"direction-strategy pairs, from {' '.join(EXPERIMENTS)}",
     )
     cli.add_learning_options(
-        p, d, sessions="one learning session per seed and experiment", goals="the goals (m)"
+        p,
+        d,
+        sessions="one learning session per seed and experiment",
+        goals="the goals (m)",
+        seeds=list(range(SEEDS)),
     )
     p.add_argument(
         "--figure-every",
@@ -140,6 +151,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="end each learning roll-out's simulation once the placed object rests (the same "
         "costs, bit for bit; see docs/physics.md)",
     )
+    p.add_argument(
+        "--perturb-ulps",
+        type=int,
+        default=d["perturb_ulps"],
+        metavar="N",
+        help="move the initial policy's shape weights and goals by N units in the last place "
+        "(the round-off sensitivity study)",
+    )
+    p.add_argument(
+        "--shelf-spacing",
+        type=cli.positive_float,
+        default=d["shelf_spacing"],
+        metavar="M",
+        help="distance between neighbouring shelves' top faces, m (the centre shelf and the "
+        "cylinder stay; 0.32 < M <= 0.65)",
+    )
     p.add_argument("--no-video", action="store_true", help="skip the GIF videos")
     p.add_argument("--no-tensorboard", action="store_true", help="write no event files")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -181,6 +208,8 @@ def sample_std(values) -> float:
 def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
     import numpy as np
 
+    from torchdmp.tasks import statistics as st
+
     out: dict = {"rollouts_per_update": k, "experiments": {}}
     for name, runs in sessions.items():
         curves = np.array([[h["total"] for h in r.history] for r in runs])
@@ -199,10 +228,23 @@ def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
             "placed_fraction": float(np.mean([f["placed"] for f in final])),
             "standing": f"{sum(int(f['placed']) for f in final)}/{len(final)}",
             "held_fraction": float(np.mean([f["held_fraction"] for f in final])),
+            "avoidance_active_fraction": [f.get("avoidance_active_fraction") for f in final],
+            # per session, at the end: held when the release starts, on the target shelf
+            # (standing or not), standing
+            "outcomes": {
+                "held": [bool(f.get("held_at_release", f["held_fraction"] == 1.0)) for f in final],
+                "on_shelf": [bool(f.get("on_shelf", f["placed"])) for f in final],
+                "standing": [bool(f["placed"]) for f in final],
+            },
             "boundary": {
                 key: max(f[key] for f in final) for key in ("max_end_gap_m", "max_end_speed_m_s")
             },
         }
+        entry["statistics"] = st.summary(entry["final_totals"]) if len(runs) > 1 else None
+        paper = [
+            t for seed, t in zip(entry["seeds"], entry["final_totals"], strict=True) if seed < 5
+        ]
+        entry["statistics_seeds_0_4"] = st.summary(paper) if len(paper) > 1 else None
         total = sum(sum(v) for v in entry["components"].values())
         entry["component_shares"] = {
             c: sum(v) / total if total > 0 else float("nan") for c, v in entry["components"].items()
@@ -215,110 +257,211 @@ def summarise(sessions: dict[str, list[SessionResult]], k: int) -> dict:
     out["before"] = BEFORE
     out["paper_findings"] = PAPER_FINDINGS
     out["comparison"] = compare(out["experiments"], k)
+    out["rank_tests"] = rank_tests(out["experiments"])
     return out
 
 
 def convergence(curves: dict[str, Any], k: int) -> dict:
-    """The convergence check on mean learning curves (index u = after u updates), defined in
-    roll-outs: over the last ``CONVERGENCE_ROLLOUTS`` roll-outs (rounded up to whole updates)
-    the mean cost fell by at most 10 % of its whole decrease. Undefined (``holds`` None)
-    when the run has no more updates than that window."""
+    """The convergence check on learning curves ((sessions, updates + 1) per experiment;
+    index u = after u updates), defined in roll-outs: over the last ``CONVERGENCE_ROLLOUTS``
+    roll-outs (rounded up to whole updates) the mean cost moved by at most 10 % of its whole
+    change, δ = |d_late| − 0.1 |D| ≤ 0 (d_late = c̄[U − w] − c̄[U], D = c̄[0] − c̄[U], c̄ the
+    mean curve; a late rise, a lost grasp, counts as movement as much as a late fall). δ
+    comes with a 95 % bootstrap interval over sessions (resampled sessions, their mean
+    curve); the finding holds if every experiment's interval lies at or below 0, fails if one
+    lies above. Undefined (``holds`` None) when the run has no more updates than the
+    window."""
+    import numpy as np
+
+    from torchdmp.tasks import statistics as st
+
     window = max(1, math.ceil(CONVERGENCE_ROLLOUTS / k))
-    n_updates = min(len(c) for c in curves.values()) - 1
+    curves = {n: np.atleast_2d(np.asarray(c, dtype=float)) for n, c in curves.items()}
+    n_updates = min(c.shape[1] for c in curves.values()) - 1
     if n_updates <= window:
         return {
             "holds": None,
+            "verdict": "undecided",
             "reason": f"needs more than {window} updates ({window * k} roll-outs) to judge; "
             f"this run has {n_updates}",
         }
-    drop = {n: float(c[0] - c[-1]) for n, c in curves.items()}
-    late = {n: float(c[-1 - window] - c[-1]) for n, c in curves.items()}
+
+    def excess(c: np.ndarray) -> tuple[float, float, float]:
+        mean = c.mean(axis=0)
+        late, whole = float(mean[-1 - window] - mean[-1]), float(mean[0] - mean[-1])
+        return abs(late) - 0.1 * abs(whole), late, whole
+
+    rng = np.random.Generator(np.random.PCG64(st.BOOTSTRAP_SEED))
+    rows = {}
+    for n, c in curves.items():
+        delta, late, whole = excess(c)
+        interval = [delta, delta]  # one session: its own curve, no interval
+        if c.shape[0] > 1:
+            idx = rng.integers(0, c.shape[0], size=(st.RESAMPLES, c.shape[0]))
+            boot = np.sort([excess(c[i])[0] for i in idx])
+            interval = [float(v) for v in np.quantile(boot, [0.025, 0.975])]
+        rows[n] = {
+            "excess": delta,
+            "interval_95": interval,
+            "decrease_in_last_rollouts": late,
+            "total_decrease": whole,
+        }
+    below = all(r["interval_95"][1] <= 0.0 for r in rows.values())
+    above = any(r["interval_95"][0] > 0.0 for r in rows.values())
+    verdict = _verdict(below, above)
     return {
-        "holds": all(late[n] <= 0.1 * max(drop[n], 1e-12) for n in curves),
-        "total_decrease": drop,
-        "decrease_in_last_rollouts": late,
+        "holds": verdict == "holds",
+        "verdict": verdict,
+        "test": "95 % bootstrap interval over sessions of δ = |late change| − 10 % of "
+        "|whole change| of the mean cost",
+        "experiments": rows,
         "window_rollouts": window * k,
     }
 
 
-def compare(ex: dict, k: int = 5) -> dict:
-    """The paper's findings checked on our numbers (each with the figures it rests on).
+def _verdict(holds: bool, fails: bool) -> str:
+    return "holds" if holds else ("does not hold" if fails else "undecided")
 
-    A finding that this run cannot judge (no updates, or too few for the convergence window)
-    has ``holds`` None and a ``reason``.
+
+def compare(ex: dict, k: int = 5) -> dict:
+    """The paper's findings checked on our numbers, each with its test, p-value and verdict
+    ("holds", "does not hold" or "undecided" at p < 0.05; ``holds`` is True only for
+    "holds"), and the figures it rests on (see :mod:`torchdmp.tasks.statistics`).
+
+    * feature trends: Wilcoxon signed-rank test of the per-session change from the initial
+      policy against the direction the paper states;
+    * "hierarchical: lowest mean and variance": Mann–Whitney U tests of hierarchical's final
+      costs against each other strategy's; it holds if hierarchical is significantly lower
+      than every other, fails if some other is significantly lower than hierarchical;
+    * convergence: the mean cost's decrease over the last ``CONVERGENCE_ROLLOUTS`` roll-outs
+      as a fraction of its whole decrease, with a 95 % bootstrap interval over sessions; it
+      holds if the interval lies below 10 %, fails if above.
+
+    A finding that this run cannot judge (no updates, too few for the convergence window,
+    fewer than two sessions) has ``holds`` None and a ``reason``.
     """
     import numpy as np
 
+    from torchdmp.tasks import statistics as st
+
     checks: dict = {}
     n_updates = min((len(e["learning_curves"][0]) - 1 for e in ex.values()), default=0)
+    n_sessions = min((len(e["learning_curves"]) for e in ex.values()), default=0)
 
     def mean_final(name: str, feature: str) -> float:
         return float(np.mean([c[-1] for c in ex[name]["features"][feature]]))
 
-    def shift(name: str, feature: str) -> float:
-        """Mean change of a feature in units of its standard error over the sessions: a
-        trend counts when it is beyond one standard error (|t| > 1)."""
-        final = np.array([c[-1] - c[0] for c in ex[name]["features"][feature]])
-        sem = final.std(ddof=1) / np.sqrt(len(final)) if len(final) > 1 else np.inf
-        return float(final.mean() / sem) if sem > 0 else 0.0
+    def changes(name: str, feature: str) -> list[float]:
+        return [c[-1] - c[0] for c in ex[name]["features"][feature]]
 
     hier = [n for n in ("up-hierarchical", "down-hierarchical") if n in ex]
     if hier:
-        last = {n: np.array(ex[n]["learning_curves"]).mean(0) for n in hier}
-        checks["converged_by_60_rollouts"] = convergence(last, k)
+        checks["converged_by_60_rollouts"] = convergence(
+            {n: np.array(ex[n]["learning_curves"]) for n in hier}, k
+        )
         share = {
             n: ex[n]["components"]["acceleration"][0] + ex[n]["components"]["acceleration"][1]
             for n in hier
         }
         frac = {n: share[n] / ex[n]["final_total"]["mean"] for n in hier}
+        holds = all(f > 0.5 for f in frac.values())
         checks["residual_is_acceleration"] = {
-            "holds": all(f > 0.5 for f in frac.values()),
+            "holds": holds,
+            "verdict": "holds" if holds else "does not hold",
+            "test": "share of the mean final cost (no test)",
             "acceleration_share_of_final_cost": frac,
         }
     for name, key, sign in (
-        ("up-hierarchical", "up_F1_F2_decrease", -1.0),
-        ("down-hierarchical", "down_F1_F2_increase", 1.0),
+        ("up-hierarchical", "up_F1_F2_decrease", -1),
+        ("down-hierarchical", "down_F1_F2_increase", 1),
     ):
         if name in ex:
-            t = {f: shift(name, f) for f in ("F1", "F2")}
+            tests = {f: st.trend(changes(name, f), sign) for f in ("F1", "F2")}
+            verdicts = [t["verdict"] for t in tests.values()]
+            verdict = _verdict(
+                all(v == "holds" for v in verdicts), any(v == "does not hold" for v in verdicts)
+            )
             checks[key] = {
-                "holds": all(sign * v > 1.0 for v in t.values()),
+                "holds": verdict == "holds",
+                "verdict": verdict,
+                "test": "Wilcoxon signed-rank, per-session change from the initial policy",
                 "F1": mean_final(name, "F1"),
                 "F2": mean_final(name, "F2"),
-                "t_F1": t["F1"],
-                "t_F2": t["F2"],
+                "tests": tests,
             }
     if hier:
+        tests = {n: st.trend(changes(n, "F3"), -1) for n in hier}
         f3 = {
             n: (float(np.mean([c[0] for c in ex[n]["features"]["F3"]])), mean_final(n, "F3"))
             for n in hier
         }
+        verdicts = [t["verdict"] for t in tests.values()]
+        verdict = _verdict(
+            all(v == "holds" for v in verdicts), any(v == "does not hold" for v in verdicts)
+        )
         checks["F3_decreases"] = {
-            "holds": all(b < a for a, b in f3.values()),
+            "holds": verdict == "holds",
+            "verdict": verdict,
+            "test": "Wilcoxon signed-rank, per-session change from the initial policy",
             "initial_and_final_F3": f3,
+            "tests": tests,
         }
     ups = [n for n in ("up-shape", "up-goal", "up-greedy", "up-hierarchical") if n in ex]
     if len(ups) == 4:
+        finals = {n: ex[n]["final_totals"] for n in ups}
         means = {n: ex[n]["final_total"]["mean"] for n in ups}
         stds = {n: ex[n]["final_total"]["std"] for n in ups}
+        medians = {n: float(np.median(v)) for n, v in finals.items()}
+        others = [n for n in ups if n != "up-hierarchical"]
+        p = {n: st.rank_test(finals["up-hierarchical"], finals[n]) for n in others}
+        lower = all(p[n] < st.ALPHA and medians["up-hierarchical"] < medians[n] for n in others)
+        higher = any(p[n] < st.ALPHA and medians[n] < medians["up-hierarchical"] for n in others)
+        verdict = _verdict(lower, higher)
         checks["hierarchical_lowest_mean_and_variance"] = {
-            "holds": min(means, key=means.get) == "up-hierarchical"
-            and min(stds, key=stds.get) == "up-hierarchical",
+            "holds": verdict == "holds",
+            "verdict": verdict,
+            "test": "Mann-Whitney U of the final costs, hierarchical against each other strategy",
+            "p_against": p,
             "mean": means,
+            "median": medians,
             "std": stds,
         }
         greedy_curve = np.array(ex["up-greedy"]["learning_curves"]).mean(0)
-        f1g, t1g = mean_final("up-greedy", "F1"), shift("up-greedy", "F1")
+        test = st.trend(changes("up-greedy", "F1"), +1)
+        exceeds = float(greedy_curve.max()) > 1.0
+        verdict = _verdict(
+            test["verdict"] == "holds" and exceeds, test["verdict"] == "does not hold"
+        )
         checks["greedy_grasps_higher_and_exceeds_1"] = {
-            "holds": t1g > 1.0 and float(greedy_curve.max()) > 1.0,
-            "greedy_F1": f1g,
-            "t_F1": t1g,
+            "holds": verdict == "holds",
+            "verdict": verdict,
+            "test": "Wilcoxon signed-rank of greedy's F1 change; the mean curve's maximum",
+            "greedy_F1": mean_final("up-greedy", "F1"),
+            "F1_test": test,
             "greedy_max_mean_cost": float(greedy_curve.max()),
         }
+    reason = None
     if n_updates == 0:  # nothing was learned: no trend can be judged
+        reason = "no updates were run"
+    elif n_sessions < 2:
+        reason = "one session per experiment: no test"
+    if reason is not None:
         for key in checks:
-            checks[key] = {"holds": None, "reason": "no updates were run"}
+            checks[key] = {"holds": None, "verdict": "undecided", "reason": reason}
     return checks
+
+
+def rank_tests(ex: dict) -> dict[str, float]:
+    """Mann–Whitney U p-values of the final costs for every pair of experiments moving up."""
+    from torchdmp.tasks import statistics as st
+
+    ups = [n for n in ex if n.startswith("up-")]
+    return {
+        f"{a} vs {b}": st.rank_test(ex[a]["final_totals"], ex[b]["final_totals"])
+        for i, a in enumerate(ups)
+        for b in ups[i + 1 :]
+        if len(ex[a]["final_totals"]) > 1 and len(ex[b]["final_totals"]) > 1
+    }
 
 
 def write_figures(
@@ -377,6 +520,21 @@ def write_figures(
         ax.legend(fontsize=8)
     fig.tight_layout()
     figures.save(fig, out / "features.png")
+    stats = {n: e["statistics"] for n, e in ex.items() if e.get("statistics")}
+    if stats:  # the final cost of every session, with each experiment's mean and interval
+        fig, ax = figures.plt.subplots(figsize=(1.6 * len(stats) + 2, 4))
+        for i, (n, st) in enumerate(stats.items()):
+            values = ex[n]["final_totals"]
+            ax.scatter([i + 0.15] * len(values), values, s=8, color="0.55", zorder=2)
+            lo, hi = st["interval_95"]
+            ax.errorbar([i], [st["mean"]], yerr=[[st["mean"] - lo], [hi - st["mean"]]],
+                        fmt="o", color="tab:blue", capsize=4, zorder=3)  # fmt: skip
+            ax.scatter([i], [st["median"]], marker="_", s=200, color="tab:red", zorder=4)
+        ax.set_xticks(range(len(stats)), list(stats), rotation=20, fontsize=8)
+        ax.set_ylabel("final cost (mean, 95 % interval; median in red)")
+        ax.grid(alpha=0.3, axis="y")
+        fig.tight_layout()
+        figures.save(fig, out / "final_costs.png")
     for n in ("up-hierarchical", "down-hierarchical"):
         if n not in sessions:
             continue
@@ -533,18 +691,24 @@ def _worker_init(parent_pid: int) -> None:
 
 
 def print_table(results: dict) -> None:
-    print(f"\n{'experiment':20}{'initial':>9}{'final (mean ± std)':>22}{'placed':>8}")
+    print(
+        f"\n{'experiment':20}{'initial':>9}{'final (mean ± std)':>22}{'95 % interval':>18}"
+        f"{'median':>8}{'placed':>8}"
+    )
     for name, e in results["experiments"].items():
         f = e["final_total"]
+        stats = e.get("statistics")
+        interval = "" if stats is None else "[{:.3f}, {:.3f}]".format(*stats["interval_95"])
+        median = "" if stats is None else f"{stats['median']:.3f}"
         print(
             f"{name:20}{e['initial_total']:>9.3f}{f['mean']:>14.3f} ± {f['std']:<6.3f}"
-            f"{e['placed_fraction']:>8.0%}"
+            f"{interval:>18}{median:>8}{e['placed_fraction']:>8.0%}"
         )
     for key, check in results["comparison"].items():
         if check["holds"] is None:
             verdict = f"not judged ({check['reason']})"
         else:
-            verdict = "holds" if check["holds"] else "does NOT hold"
+            verdict = check["verdict"]
         print(f"  {PAPER_FINDINGS[key]}: {verdict}")
 
 
@@ -626,6 +790,8 @@ def main(argv: list[str] | None = None) -> int:
             exempt_tops=args.exempt_tops,
             avoid_after_release=args.avoid_after_release,
             end_at_rest=args.end_at_rest,
+            perturb_ulps=args.perturb_ulps,
+            shelf_spacing=args.shelf_spacing,
             goal_axes=args.goal_axes,
             release_duration=args.release_duration,
             transport_duration=args.transport_duration,

@@ -67,3 +67,43 @@ def test_point_box_vectors_match_brute_force(scene):
     assert float(point_box_vectors(inside, centres, halves)[0, 0].norm()) == 0.0
     with pytest.raises(InvalidArgumentError, match=r"\(\.\.\., 3\)"):
         point_box_vectors(points[:, :2], centres, halves)
+
+
+def test_the_default_layout_rebuilds_the_shipped_cupboard():
+    """SceneLayout.apply at 0.35 m gives the shipped file's shelves and panels exactly."""
+    import mujoco
+
+    from torchdmp.assets import model_path
+    from torchdmp.robot.scene import SceneLayout, scene_geometry
+
+    spec = mujoco.MjSpec.from_file(str(model_path("scene")))
+    SceneLayout(0.35).apply(spec)
+    rebuilt, shipped = scene_geometry(spec.compile()), scene_geometry()
+    for a, b in zip(
+        rebuilt.shelves + rebuilt.panels, shipped.shelves + shipped.panels, strict=True
+    ):
+        assert a.name == b.name
+        assert a.centre == pytest.approx(b.centre, abs=1e-12)
+        assert a.half_size == pytest.approx(b.half_size, abs=1e-12)
+
+
+def test_a_wider_spacing_moves_the_outer_shelves_and_keeps_the_centre():
+    from torchdmp.robot.scene import SceneLayout, scene_geometry
+
+    g = scene_geometry(layout=SceneLayout(0.40))
+    assert g.shelf_tops == pytest.approx((-0.40, -0.10, 0.30, 0.70), abs=1e-12)
+    assert g.cylinder_initial_position == scene_geometry().cylinder_initial_position
+    top = g.panels[0]
+    assert top.centre[2] - top.half_size[2] == pytest.approx(1.10, abs=1e-12)  # underside
+    for side in g.panels[1:]:  # floor (-0.42) to the top panel's upper face
+        assert side.centre[2] - side.half_size[2] == pytest.approx(-0.42, abs=1e-12)
+        assert side.centre[2] + side.half_size[2] == pytest.approx(top.top, abs=1e-12)
+
+
+@pytest.mark.parametrize("spacing", [0.30, 0.7, float("nan"), "wide", True])
+def test_impossible_spacings_are_refused(spacing):
+    from torchdmp.exceptions import InvalidArgumentError
+    from torchdmp.robot.scene import SceneLayout
+
+    with pytest.raises(InvalidArgumentError, match="shelf_spacing"):
+        SceneLayout(spacing)

@@ -4,6 +4,7 @@ learning, determinism and resume."""
 from __future__ import annotations
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -318,3 +319,21 @@ def test_object_on_shelf_and_standing_from_the_final_pose() -> None:
     )
     assert object_on_shelf(ex, 0.65).tolist() == [True, True, False]
     assert object_standing(ex, 0.65).tolist() == [True, False, False]
+
+
+def test_perturb_ulps_moves_every_parameter_by_exactly_one_ulp():
+    from torchdmp.tasks.pick_and_place import PickAndPlaceConfig, make_sequence, perturb_ulps
+
+    config = PickAndPlaceConfig()
+    a, b = make_sequence(config), make_sequence(config)
+    perturb_ulps(b, 1)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        up = torch.nextafter(p.detach(), torch.full_like(p, math.inf))
+        assert torch.equal(q.detach(), up)
+    perturb_ulps(b, -1)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(p, q)
+    with pytest.raises(InvalidArgumentError, match="perturb_ulps"):
+        PickAndPlaceConfig(perturb_ulps=0.5)
+    with pytest.raises(InvalidArgumentError, match="shelf_spacing"):
+        PickAndPlaceConfig(shelf_spacing=0.2)

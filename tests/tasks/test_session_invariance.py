@@ -97,3 +97,21 @@ def test_viapoint_results_are_byte_identical_for_workers_and_cpu_settings(tmp_pa
     for i, extra in enumerate(CPU_SETTINGS):
         assert _viapoint(tmp_path / f"cpu{i}", "--jobs", "2", env=extra) == reference, extra
     assert json.loads(reference)  # a real results file, not an empty one
+
+
+def _pick_and_place(out, *extra: str) -> bytes:
+    cmd = [sys.executable, "-m", "torchdmp.tasks.reproduce_pick_and_place", "--out", str(out)]
+    cmd += ["--experiments", "up-hierarchical", "up-shape", "--updates", "2", "--seeds", "0", "1"]
+    cmd += ["--no-progress", "--no-tensorboard", "--no-video", *extra]
+    done = subprocess.run(cmd, env=_env({}), capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return (out / "results.json").read_bytes()
+
+
+@pytest.mark.slow
+def test_pick_and_place_results_are_byte_identical_for_one_or_two_workers(tmp_path) -> None:
+    """The statistics included (bootstrap intervals, rank tests)."""
+    reference = _pick_and_place(tmp_path / "one", "--jobs", "1")
+    assert _pick_and_place(tmp_path / "two", "--jobs", "2") == reference
+    results = json.loads(reference)
+    assert results["rank_tests"] and results["experiments"]["up-shape"]["statistics"]

@@ -29,10 +29,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import mujoco
 
 from torchdmp.exceptions import InvalidArgumentError
+
+if TYPE_CHECKING:
+    from torchdmp.robot.scene import SceneLayout
 
 __all__ = ["PhysicsSettings"]
 
@@ -94,9 +98,18 @@ class PhysicsSettings:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def build(self, scene_file: str) -> mujoco.MjModel:
-        """Compile the scene file with these settings."""
+    def build(
+        self, scene_file: str | None = None, layout: SceneLayout | None = None
+    ) -> mujoco.MjModel:
+        """Compile the scene file (default: the shipped one) with these settings, its shelves
+        placed by ``layout`` (default: as in the file)."""
+        if scene_file is None:
+            from torchdmp.assets import model_path
+
+            scene_file = str(model_path("scene"))
         spec = mujoco.MjSpec.from_file(scene_file)
+        if layout is not None and not layout.is_default:
+            layout.apply(spec)
         spec.option.timestep = float(self.timestep)
         spec.option.noslip_iterations = int(self.noslip_iterations)
         if self.sleep:

@@ -18,10 +18,12 @@ from torchdmp.robot.model import load_scene_model
 
 __all__ = [
     "CENTRE_SHELF",
+    "DEFAULT_SHELF_SPACING",
     "LOWER_SHELF",
     "UPPER_SHELF",
     "Box",
     "CupboardScene",
+    "SceneLayout",
     "point_box_vectors",
     "scene_geometry",
 ]
@@ -32,6 +34,53 @@ UPPER_SHELF = 3
 
 _SHELF_NAMES = ("shelf_0", "shelf_1", "shelf_2", "shelf_3")
 _PANEL_NAMES = ("cupboard_top", "cupboard_side_left", "cupboard_side_right", "cupboard_back")
+
+
+#: distance between the top faces of neighbouring shelves in the shipped scene (m)
+DEFAULT_SHELF_SPACING = 0.35
+#: the shelves' and the top panel's half thickness, and the floor height (m)
+_HALF_THICKNESS, _FLOOR = 0.01, -0.42
+
+
+@dataclass(frozen=True)
+class SceneLayout:
+    """Where the cupboard's shelves are: ``shelf_spacing`` between neighbouring top faces.
+
+    The centre shelf (top at 0.30 m) and the cylinder on it stay where they are; the lower
+    and upper shelves move to 0.30 ∓ spacing, the top panel to a spacing above the upper
+    shelf, and the side and back panels grow or shrink to meet it. The bottom shelf stays
+    on the floor (top at −0.40 m, outside the workspace).
+    """
+
+    shelf_spacing: float = DEFAULT_SHELF_SPACING
+
+    def __post_init__(self) -> None:
+        s = self.shelf_spacing
+        # the 30 cm cylinder must fit between the shelves, and the lower one above the bottom
+        if isinstance(s, bool) or not isinstance(s, int | float) or not 0.32 < s <= 0.65:
+            raise InvalidArgumentError(
+                f"shelf_spacing must be a number in (0.32, 0.65] m, got {s!r}"
+            )
+
+    @property
+    def is_default(self) -> bool:
+        return self.shelf_spacing == DEFAULT_SHELF_SPACING
+
+    def apply(self, spec: mujoco.MjSpec) -> None:
+        """Move the shelves and panels of a scene spec (see the class docstring)."""
+        s = float(self.shelf_spacing)
+        centre_top = spec.geom("shelf_2").pos[2] + _HALF_THICKNESS
+        for name, top in (("shelf_1", centre_top - s), ("shelf_3", centre_top + s)):
+            geom = spec.geom(name)
+            geom.pos = [geom.pos[0], geom.pos[1], top - _HALF_THICKNESS]
+        ceiling = centre_top + 2 * s  # the top panel's underside
+        top = spec.geom("cupboard_top")
+        top.pos = [top.pos[0], top.pos[1], ceiling + _HALF_THICKNESS]
+        half = (ceiling + 2 * _HALF_THICKNESS - _FLOOR) / 2  # floor to the top panel's top
+        for name in ("cupboard_side_left", "cupboard_side_right", "cupboard_back"):
+            geom = spec.geom(name)
+            geom.size = [geom.size[0], geom.size[1], half]
+            geom.pos = [geom.pos[0], geom.pos[1], _FLOOR + half]
 
 
 @dataclass(frozen=True)
@@ -109,13 +158,25 @@ def _box(model: mujoco.MjModel, name: str) -> Box:
     return Box(name, centre, tuple(float(v) for v in geom.size))
 
 
-def scene_geometry(model: mujoco.MjModel | None = None) -> CupboardScene:
+def scene_geometry(
+    model: mujoco.MjModel | None = None, layout: SceneLayout | None = None
+) -> CupboardScene:
     """Read the cupboard and cylinder geometry from the scene model.
 
     Args:
-        model: a compiled scene model; default the shipped ``cupboard_scene.xml``.
+        model: a compiled scene model; default the shipped ``cupboard_scene.xml``, with its
+            shelves moved by ``layout`` (default: as shipped).
     """
-    m = load_scene_model() if model is None else model
+    if model is not None and layout is not None:
+        raise InvalidArgumentError("give scene_geometry a model or a layout, not both")
+    if model is not None:
+        m = model
+    elif layout is None or layout.is_default:
+        m = load_scene_model()
+    else:
+        from torchdmp.robot.physics import PhysicsSettings
+
+        m = PhysicsSettings().build(layout=layout)
     cyl = m.geom("object_geom")
     body = m.body("object")
     return CupboardScene(

@@ -46,6 +46,7 @@ from torchdmp.robot.model import (
     WAM_TORQUE_LIMITS,
 )
 from torchdmp.robot.physics import PhysicsSettings
+from torchdmp.robot.scene import SceneLayout
 
 __all__ = ["ExecutionResult", "MujocoExecutor"]
 
@@ -125,6 +126,8 @@ class MujocoExecutor:
         max_speed: joint speed (rad/s or m/s) above which a roll-out counts as diverged.
         physics: timestep, noslip and collision geometry (default: :class:`PhysicsSettings`,
             the settings the faithfulness study chose).
+        layout: where the shelves are (:class:`~torchdmp.robot.scene.SceneLayout`; default:
+            as shipped).
     """
 
     def __init__(
@@ -137,6 +140,7 @@ class MujocoExecutor:
         feedforward: bool = True,
         max_speed: float = 100.0,
         physics: PhysicsSettings | None = None,
+        layout: SceneLayout | None = None,
     ) -> None:
         control_dt = _checks.positive_float("control_dt", control_dt)
         max_speed = _checks.positive_float("max_speed", max_speed)
@@ -152,7 +156,12 @@ class MujocoExecutor:
             )
         self.physics = physics
         self.substeps = physics.substeps(control_dt)
-        self.model = physics.build(str(model_path("scene")))
+        if layout is not None and not isinstance(layout, SceneLayout):
+            raise InvalidArgumentError(
+                f"layout must be a SceneLayout or None, got {type(layout).__name__}"
+            )
+        self.layout = layout
+        self.model = physics.build(str(model_path("scene")), layout)
         m = self.model
         self.control_dt = float(control_dt)
         self.feedforward = bool(feedforward)
