@@ -44,6 +44,16 @@ VARIANTS: dict[str, dict] = {
 BASELINE = "h1200"
 
 
+def variant(name: str):
+    """The PhysicsSettings, end-at-rest flag and cylinder shift (m) of a variant."""
+    from torchdmp.robot.physics import PhysicsSettings
+
+    settings = dict(VARIANTS[name])
+    rest = bool(settings.pop("end_at_rest", False))
+    shift = float(settings.pop("object_shift", 0.0))
+    return PhysicsSettings(**settings), rest, shift
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0],
@@ -120,10 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     names = ["reference"] + [v for v in args.variants if v != "reference"]
     sims, rows = {}, {}
     for name in names:
-        settings = dict(VARIANTS[name])
-        rest = bool(settings.pop("end_at_rest", False))
-        shift = float(settings.pop("object_shift", 0.0))
-        physics = PhysicsSettings(**settings)
+        physics, rest, shift = variant(name)
         res, cpu, wall = simulate(
             batches, physics, config, nthread=args.threads, end_at_rest=rest, object_shift=shift
         )
@@ -172,10 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         best: dict[str, float] = {}
         for _ in range(args.timing_repeats):
             for name in names:
-                settings = dict(VARIANTS[name])
-                rest = bool(settings.pop("end_at_rest", False))
-                shift = float(settings.pop("object_shift", 0.0))
-                physics = PhysicsSettings(**settings)
+                physics, rest, shift = variant(name)
                 _, cpu, _ = simulate(
                     timing_set, physics, config, nthread=1, end_at_rest=rest, object_shift=shift
                 )
