@@ -20,7 +20,6 @@ runs/bench_viapoint.json).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import statistics
@@ -91,10 +90,10 @@ def main() -> None:
         "target_wall_s": TARGET_WALL_S,
         "fingerprint": fingerprint,
     }
+    from torchdmp.checkpoint import atomic_write_json
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(args.out)
+    atomic_write_json(args.out, result)
     print(f"wrote {args.out}")
 
 
